@@ -1,0 +1,109 @@
+"""The ``cattraj`` command line. Entry points only wire arguments to the modules that do the work.
+
+Every command imports its implementation lazily, so ``cattraj --help`` is fast and a command
+never pulls in what it does not use (replay without a viewer never imports rerun).
+Bad input raises :class:`cattraj.errors.CattrajError`: one line on stderr and exit code 2,
+the traceback only with ``--debug``.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from cattraj.errors import CattrajError
+
+app = typer.Typer(
+    name="cattraj",
+    help="Class-aware attention for multimodal trajectory prediction: convert, train, eval, replay.",
+    no_args_is_help=True,
+    add_completion=False,
+    pretty_exceptions_enable=False,
+)
+convert_app = typer.Typer(help="Convert datasets into cattraj MCAP logs.", no_args_is_help=True)
+app.add_typer(convert_app, name="convert")
+
+_DEBUG = {"on": False}
+
+
+@app.callback()
+def _root(debug: bool = typer.Option(False, "--debug", help="Show tracebacks on errors.")) -> None:
+    _DEBUG["on"] = debug
+
+
+@app.command()
+def synth(
+    out: Path = typer.Argument(..., help="Dataset root to create (the nuScenes dataroot layout)."),
+    scenes: int = typer.Option(10, "--scenes", help="Number of scenes."),
+    seed: int = typer.Option(0, "--seed", help="Random seed; the output is a function of it."),
+    version: str = typer.Option("v1.0-mini", "--version", help="Version folder name."),
+    splits: Optional[str] = typer.Option(
+        None, "--splits", help="Comma-separated split names to draw scene names from "
+        "(default: mini_train,mini_val for v1.0-mini, train,val otherwise)."),
+    samples: int = typer.Option(40, "--samples", help="Samples (keyframes at 2 Hz) per scene."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing dataset."),
+) -> None:
+    """Generate a synthetic world in the exact nuScenes on-disk format."""
+    from converters.synth.cli import run_synth
+
+    run_synth(out=out, scenes=scenes, seed=seed, version=version, splits=splits, samples=samples,
+              overwrite=overwrite)
+
+
+@convert_app.command("nuscenes")
+def convert_nuscenes(
+    dataroot: Path = typer.Option(..., "--dataroot", help="nuScenes dataroot."),
+    version: str = typer.Option(..., "--version", help="Version folder, e.g. v1.0-mini."),
+    out: Path = typer.Option(..., "--out", help="Output folder for one .mcap per scene."),
+    split: Optional[str] = typer.Option(None, "--split", help="Only the scenes of this split."),
+    scene: Optional[list[str]] = typer.Option(None, "--scene", help="Only these scenes (repeatable)."),
+    jobs: int = typer.Option(1, "--jobs", help="Worker processes."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Rewrite existing outputs."),
+) -> None:
+    """Convert nuScenes scenes into MCAP logs (one per scene)."""
+    from converters.convert import run_convert
+
+    run_convert(dataroot=dataroot, version=version, out=out, split=split, scenes=scene or [],
+                jobs=jobs, overwrite=overwrite)
+
+
+@app.command()
+def info(
+    log: Path = typer.Argument(..., help="A cattraj .mcap log."),
+    as_json: bool = typer.Option(False, "--json", help="Print plain JSON fields."),
+) -> None:
+    """Describe a log: topics, counts, duration, agents per class, map extent, splits, version."""
+    from cattraj.loginfo import run_info
+
+    run_info(log=log, as_json=as_json)
+
+
+def main() -> None:
+    """Console-script entry point."""
+    try:
+        app(standalone_mode=False)
+    except CattrajError as err:
+        if _DEBUG["on"]:
+            raise
+        print(f"error: {err.message}", file=sys.stderr)
+        sys.exit(err.exit_code)
+    except (typer.Exit, SystemExit) as ex:  # typer/click exits
+        code = getattr(ex, "exit_code", getattr(ex, "code", 0))
+        sys.exit(code)
+    except typer.Abort:
+        print("aborted", file=sys.stderr)
+        sys.exit(130)
+    except Exception as ex:  # click usage errors
+        import click
+
+        if isinstance(ex, click.exceptions.ClickException):
+            ex.show()
+            sys.exit(2)
+        raise
+
+
+if __name__ == "__main__":  # pragma: no cover
+    main()

@@ -1,0 +1,1 @@
+"""cattraj/models."""
