@@ -1,0 +1,1 @@
+"""Data files shipped with the converters (the nuScenes split lists)."""
