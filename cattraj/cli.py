@@ -81,10 +81,26 @@ def info(
     run_info(log=log, as_json=as_json)
 
 
+@app.command("compare")
+def compare_cmd(
+    new: Path = typer.Argument(..., help="Fresh metrics.json."),
+    baseline: Path = typer.Argument(..., help="Baseline metrics.json."),
+    tolerance: float = typer.Option(0.02, "--tolerance", help="Allowed relative increase."),
+    metric: Optional[list[str]] = typer.Option(None, "--metric", help="Gate only these (repeatable)."),
+    per_class: bool = typer.Option(False, "--per-class", help="Also gate the per-class values."),
+) -> None:
+    """Compare metrics against a baseline; exit 1 when a gated metric is worse (lower is better)."""
+    from cattraj.compare import run_compare
+
+    raise typer.Exit(run_compare(new, baseline, tolerance, metric, per_class))
+
+
 def main() -> None:
     """Console-script entry point."""
     try:
-        app(standalone_mode=False)
+        rv = app(standalone_mode=False)
+        if isinstance(rv, int) and not isinstance(rv, bool):  # click returns Exit codes here
+            sys.exit(rv)
     except CattrajError as err:
         if _DEBUG["on"]:
             raise

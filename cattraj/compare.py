@@ -1,0 +1,141 @@
+"""``cattraj compare``: gate a fresh metrics.json against a committed baseline.
+
+Every nuScenes prediction metric is "lower is better" (MinADE, MinFDE, miss rate, off-road rate),
+so a metric regresses when ``new > baseline * (1 + tolerance) + abs_tolerance``.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+from cattraj.errors import CattrajError
+
+#: The devkit's metric names (``flatten_metrics`` keys) in display order.
+DEVKIT_METRICS: tuple[str, ...] = (
+    "MinADEK_1", "MinADEK_5", "MinADEK_10",
+    "MinFDEK_1", "MinFDEK_5", "MinFDEK_10",
+    "MissRateTopK_2_1", "MissRateTopK_2_5", "MissRateTopK_2_10",
+    "OffRoadRate",
+)
+
+
+@dataclass(frozen=True)
+class Row:
+    """One compared value: ``scope`` is ``overall`` or a class name."""
+
+    scope: str
+    metric: str
+    new: float | None
+    baseline: float | None
+    gated: bool
+    regressed: bool
+
+    @property
+    def diff(self) -> float | None:
+        if self.new is None or self.baseline is None:
+            return None
+        return self.new - self.baseline
+
+
+def load_metrics(path: Path) -> dict:
+    """Read a ``metrics.json`` (flat devkit keys plus optional ``per_class``); CattrajError if bad."""
+    path = Path(path)
+    if not path.is_file():
+        raise CattrajError(f"{path}: no such metrics file")
+    try:
+        data = json.loads(path.read_text())
+    except json.JSONDecodeError as err:
+        raise CattrajError(f"{path}: not valid JSON ({err.msg} at line {err.lineno})") from None
+    if not isinstance(data, dict):
+        raise CattrajError(f"{path}: expected a JSON object of metrics, got {type(data).__name__}")
+    return data
+
+
+def _scalar(value: object, path: Path, key: str) -> float | None:
+    if value is None:
+        return None
+    if isinstance(value, list) and len(value) == 1:  # the devkit's RowMean lists
+        value = value[0]
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise CattrajError(f"{path}: metric {key!r} is not a number: {value!r}")
+    if not math.isfinite(float(value)):
+        raise CattrajError(f"{path}: metric {key!r} is not finite: {value!r}")
+    return float(value)
+
+
+def _flat(data: dict, path: Path) -> dict[str, float]:
+    return {k: v for k, v in ((k, _scalar(v, path, k)) for k, v in data.items() if k != "per_class"
+                              and not isinstance(v, (dict, str))) if v is not None}
+
+
+def compare(new_path: Path, baseline_path: Path, metrics: list[str] | None = None,
+            tolerance: float = 0.02, abs_tolerance: float = 1e-9,
+            gate_per_class: bool = False) -> list[Row]:
+    """Compare two metrics files.
+
+    Args:
+        metrics: the gated metric names; default every metric of the baseline (overall).
+        tolerance: allowed relative increase (0.02 = 2 %).
+        abs_tolerance: allowed absolute increase on top (so a 0 baseline is not infinitely strict
+            against float noise).
+        gate_per_class: also gate the per-class values of the gated metrics.
+
+    Returns:
+        One :class:`Row` per (scope, metric) found in either file, gated rows flagged.
+    """
+    if tolerance < 0 or abs_tolerance < 0:
+        raise CattrajError("tolerances must be >= 0")
+    new_raw, base_raw = load_metrics(new_path), load_metrics(baseline_path)
+    new, base = _flat(new_raw, new_path), _flat(base_raw, baseline_path)
+    gated = list(metrics) if metrics else [m for m in base]
+
+    def order(keys: set[str]) -> list[str]:
+        known = [m for m in DEVKIT_METRICS if m in keys]
+        return known + sorted(keys - set(known))
+
+    def row(scope: str, m: str, n: dict, b: dict, is_gated: bool) -> Row:
+        nv, bv = n.get(m), b.get(m)
+        regressed = is_gated and (nv is None or bv is None
+                                  or nv > bv * (1.0 + tolerance) + abs_tolerance)
+        return Row(scope, m, nv, bv, is_gated, regressed)
+
+    rows = [row("overall", m, new, base, m in gated) for m in order(set(new) | set(base) | set(gated))]
+    new_pc, base_pc = new_raw.get("per_class") or {}, base_raw.get("per_class") or {}
+    for cls in sorted(set(new_pc) | set(base_pc)):
+        n = _flat(new_pc.get(cls) or {}, new_path)
+        b = _flat(base_pc.get(cls) or {}, baseline_path)
+        for m in order(set(n) | set(b)):
+            rows.append(row(cls, m, n, b, gate_per_class and m in gated and cls in base_pc))
+    return rows
+
+
+def format_table(rows: list[Row], tolerance: float) -> str:
+    """A plain-text table of the comparison (lower is better for every metric)."""
+    def f(v: float | None) -> str:
+        return "missing" if v is None else f"{v:.4f}"
+
+    lines = [f"lower is better for every metric; gate: new <= baseline * (1 + {tolerance:g})",
+             f"{'scope':<12} {'metric':<20} {'new':>10} {'baseline':>10} {'diff':>10}  status"]
+    for r in rows:
+        status = "REGRESSED" if r.regressed else ("ok" if r.gated else "")
+        d = r.diff
+        lines.append(f"{r.scope:<12} {r.metric:<20} {f(r.new):>10} {f(r.baseline):>10} "
+                     f"{'' if d is None else f'{d:+.4f}':>10}  {status}")
+    return "\n".join(lines)
+
+
+def run_compare(new: Path, baseline: Path, tolerance: float, metrics: list[str] | None,
+                per_class: bool) -> int:
+    """CLI body: print the table; return 0 when no gated metric regressed, 1 otherwise."""
+    rows = compare(new, baseline, metrics=metrics, tolerance=tolerance, gate_per_class=per_class)
+    print(format_table(rows, tolerance))
+    bad = [r for r in rows if r.regressed]
+    for r in bad:
+        why = "missing" if r.new is None or r.baseline is None else "worse than the baseline"
+        print(f"FAIL {r.scope}/{r.metric}: {why}")
+    if not bad:
+        print(f"OK: {sum(r.gated for r in rows)} gated metrics within {tolerance:g} of the baseline")
+    return 1 if bad else 0
