@@ -1,0 +1,87 @@
+"""Predictions in the nuScenes submission format, and their validation.
+
+A submission is a JSON list of ``{"instance", "sample", "prediction": [M][T][2], "probabilities": [M]}``
+in the **global frame** (``nuscenes.eval.prediction.data_classes.Prediction``). We check more than the
+devkit does (it checks neither T, nor the last dimension, nor NaNs, nor that probabilities sum to 1).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping, Sequence
+from typing import Any
+
+import numpy as np
+
+from cattraj.config import MAX_MODES
+from cattraj.errors import CattrajError
+
+#: How far from 1 the probabilities of one prediction may sum (float32 softmax is within 1e-6).
+PROBABILITY_SUM_TOLERANCE: float = 1e-3
+
+
+def validate_prediction(instance: str, sample: str, trajectories: Any, probabilities: Any,
+                        horizon: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Check one target's prediction; return it as float64 ``(M, T, 2)`` and ``(M,)``.
+
+    Raises:
+        CattrajError naming the ``<instance>_<sample>`` token and the problem: not numeric, wrong
+        shape, ``T != horizon``, no or more than 25 modes, NaN/inf, negative probabilities or
+        probabilities not summing to 1 within :data:`PROBABILITY_SUM_TOLERANCE`.
+    """
+    if not isinstance(instance, str) or not isinstance(sample, str) or not instance or not sample:
+        raise CattrajError(f"prediction tokens must be non-empty strings, got {instance!r}, {sample!r}")
+    token = f"{instance}_{sample}"
+    try:
+        traj = np.asarray(trajectories, dtype=np.float64)
+        probs = np.asarray(probabilities, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise CattrajError(f"prediction {token}: not a numeric array ({exc})") from None
+    if traj.ndim != 3 or traj.shape[-1] != 2:
+        raise CattrajError(f"prediction {token}: trajectories must be (modes, steps, 2), got {traj.shape}")
+    m = traj.shape[0]
+    if m < 1 or m > MAX_MODES:
+        raise CattrajError(f"prediction {token}: {m} modes; between 1 and {MAX_MODES} are allowed")
+    if horizon is not None and traj.shape[1] != horizon:
+        raise CattrajError(f"prediction {token}: {traj.shape[1]} steps; the horizon is {horizon}")
+    if probs.shape != (m,):
+        raise CattrajError(f"prediction {token}: probabilities must be ({m},) for {m} modes, got {probs.shape}")
+    if not np.all(np.isfinite(traj)):
+        raise CattrajError(f"prediction {token}: trajectories contain NaN or inf")
+    if not np.all(np.isfinite(probs)):
+        raise CattrajError(f"prediction {token}: probabilities contain NaN or inf")
+    if np.any(probs < 0):
+        raise CattrajError(f"prediction {token}: negative probabilities {probs.tolist()}")
+    total = float(probs.sum())
+    if abs(total - 1.0) > PROBABILITY_SUM_TOLERANCE:
+        raise CattrajError(f"prediction {token}: probabilities sum to {total:.6g}, not 1 "
+                           f"(tolerance {PROBABILITY_SUM_TOLERANCE})")
+    return traj, probs
+
+
+def submission_records(instance_tokens: Sequence[str], sample_tokens: Sequence[str],
+                       trajectories: np.ndarray | Sequence[np.ndarray],
+                       probabilities: np.ndarray | Sequence[np.ndarray]) -> list[dict[str, Any]]:
+    """The devkit's JSON records for B predictions (``trajectories`` global frame, ``(B, M, T, 2)``)."""
+    if not (len(instance_tokens) == len(sample_tokens) == len(trajectories) == len(probabilities)):
+        raise CattrajError("submission_records: tokens, trajectories and probabilities differ in length")
+    out = []
+    for inst, samp, traj, probs in zip(instance_tokens, sample_tokens, trajectories, probabilities):
+        t, p = validate_prediction(inst, samp, traj, probs)
+        out.append({"instance": inst, "sample": samp, "prediction": t.tolist(), "probabilities": p.tolist()})
+    return out
+
+
+def parse_submission(records: Iterable[Mapping[str, Any]], horizon: int | None = None
+                     ) -> list[tuple[str, str, np.ndarray, np.ndarray]]:
+    """Validated ``(instance, sample, trajectories (M, T, 2), probabilities (M,))`` per JSON record."""
+    out = []
+    for n, rec in enumerate(records):
+        if not isinstance(rec, Mapping):
+            raise CattrajError(f"submission record {n} is not a JSON object")
+        missing = [k for k in ("instance", "sample", "prediction", "probabilities") if k not in rec]
+        if missing:
+            raise CattrajError(f"submission record {n} lacks field(s) {', '.join(missing)}")
+        t, p = validate_prediction(rec["instance"], rec["sample"], rec["prediction"], rec["probabilities"],
+                                   horizon)
+        out.append((rec["instance"], rec["sample"], t, p))
+    return out
