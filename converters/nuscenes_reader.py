@@ -1,0 +1,542 @@
+"""A lean reader of the nuScenes JSON tables: one small, validated payload per scene.
+
+We read the tables ourselves instead of importing the devkit (it pins numpy<2 and holds the whole
+database plus reverse indexes in memory). Only the tables a conversion needs are read, the large
+ones (``sample_data``, ``ego_pose``, ``sample_annotation``) are *streamed* record by record, and only
+the records of the selected scenes are kept (for ``sample_data``, only LIDAR_TOP key frames). No
+reverse index over a whole table is built.
+
+Every problem a user can fix raises :class:`~cattraj.errors.CattrajError` naming the file, table,
+field and token: a missing dataroot / version folder / table, malformed JSON (file, line, column),
+a dangling token, an unknown scene, a non-finite or badly shaped number, an unknown location.
+
+Frames: translations and rotations are copied unchanged, i.e. global (map) frame, metres,
+quaternions in (w, x, y, z) order.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cattraj.errors import CattrajError
+
+#: The 13 tables of a nuScenes version folder.
+ALL_TABLES: tuple[str, ...] = (
+    "category", "attribute", "visibility", "instance", "sensor", "calibrated_sensor", "ego_pose",
+    "log", "scene", "sample", "sample_data", "sample_annotation", "map",
+)
+#: The tables a conversion reads (all but none: ``map`` is read to check its log references).
+READ_TABLES: tuple[str, ...] = ALL_TABLES
+#: The four map locations of nuScenes (``log.location`` must be one of them).
+LOCATIONS: tuple[str, ...] = (
+    "singapore-onenorth", "singapore-hollandvillage", "singapore-queenstown", "boston-seaport",
+)
+LIDAR_CHANNEL = "LIDAR_TOP"
+PREDICTION_SCENES = Path("maps") / "prediction" / "prediction_scenes.json"
+
+_CHUNK_CHARS = 1 << 20
+_MAX_RECORD_CHARS = 64 << 20  # a record larger than this is taken to be malformed JSON
+
+
+# --------------------------------------------------------------------------------------------
+# JSON streaming
+# --------------------------------------------------------------------------------------------
+
+def _json_error(path: Path, text: str, pos: int, lines_before: int, base: int, msg: str) -> CattrajError:
+    line = lines_before + text.count("\n", 0, pos) + 1
+    last_nl = text.rfind("\n", 0, pos)
+    if last_nl >= 0:
+        col = pos - last_nl
+    else:  # the line started before this buffer: count back through the file
+        col = pos + 1 + _column_offset(path, base)
+    return CattrajError(f"{path}: malformed JSON at line {line} column {col} (char {base + pos}): {msg}")
+
+
+def _column_offset(path: Path, base: int) -> int:
+    """Characters between the last newline before char ``base`` of ``path`` and ``base``."""
+    if base == 0:
+        return 0
+    with open(path, encoding="utf-8", errors="replace") as fh:
+        head = fh.read(base)
+    return base - (head.rfind("\n") + 1)
+
+
+def iter_json_array(path: Path) -> Iterator[dict[str, Any]]:
+    """Yield the objects of a JSON file holding one top-level array, reading it in 1 MiB chunks.
+
+    The standard library's C scanner (``JSONDecoder.raw_decode``) decodes each record, so memory is
+    bounded by the chunk plus the records the caller keeps. (The streaming library ijson is not a
+    dependency; this is the small part of it we need.)
+
+    Raises:
+        CattrajError: the file is missing or unreadable, is not a JSON array of objects, or is
+            malformed (the message names the file, line, column and character offset).
+    """
+    decoder = json.JSONDecoder()
+    try:
+        fh = open(path, encoding="utf-8")
+    except FileNotFoundError:
+        raise CattrajError(f"missing table file {path}") from None
+    except OSError as err:
+        raise CattrajError(f"cannot read {path}: {err.strerror}") from None
+    with fh:
+        buf = ""
+        base = 0  # file offset (chars) of buf[0]
+        lines_before = 0
+        eof = False
+
+        def refill(idx: int) -> int:
+            """Drop buf[:idx], append a chunk; returns the new index of the old buf[idx]."""
+            nonlocal buf, base, lines_before, eof
+            if idx:
+                lines_before += buf.count("\n", 0, idx)
+                base += idx
+                buf = buf[idx:]
+            try:
+                chunk = fh.read(_CHUNK_CHARS)
+            except UnicodeDecodeError as err:
+                raise CattrajError(f"{path}: not valid UTF-8 near char {base + len(buf)}: {err.reason}") from None
+            if not chunk:
+                eof = True
+            buf += chunk
+            return 0
+
+        def skip_ws(idx: int) -> int:
+            while True:
+                n = len(buf)
+                while idx < n and buf[idx] in " \t\r\n":
+                    idx += 1
+                if idx < n or eof:
+                    return idx
+                idx = refill(idx)
+
+        def fail(idx: int, msg: str) -> CattrajError:
+            return _json_error(path, buf, idx, lines_before, base, msg)
+
+        idx = skip_ws(refill(0))
+        if idx >= len(buf) or buf[idx] != "[":
+            raise fail(idx, "expected a JSON array of records ('[')")
+        idx = skip_ws(idx + 1)
+        first = True
+        count = 0
+        while True:
+            if idx >= len(buf):
+                raise fail(idx, "unexpected end of file inside the array")
+            if buf[idx] == "]":
+                idx = skip_ws(idx + 1)
+                if idx < len(buf):
+                    raise fail(idx, "extra data after the array")
+                return
+            if not first:
+                if buf[idx] != ",":
+                    raise fail(idx, "expected ',' or ']' between records")
+                idx = skip_ws(idx + 1)
+            first = False
+            while True:
+                try:
+                    obj, end = decoder.raw_decode(buf, idx)
+                    break
+                except json.JSONDecodeError as err:
+                    if eof or len(buf) - idx > _MAX_RECORD_CHARS:
+                        raise fail(err.pos, err.msg) from None
+                    idx = refill(idx)
+            if not isinstance(obj, dict):
+                raise fail(idx, f"record {count} is a {type(obj).__name__}, not an object")
+            yield obj
+            count += 1
+            if end >= len(buf) and not eof:
+                end = refill(end)
+            idx = skip_ws(end)
+
+
+def load_json(path: Path) -> Any:
+    """Load a whole JSON file; a missing file or malformed JSON raises CattrajError naming it."""
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise CattrajError(f"missing file {path}") from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise CattrajError(f"cannot read {path}: {err}") from None
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError as err:
+        raise CattrajError(f"{path}: malformed JSON at line {err.lineno} column {err.colno} "
+                           f"(char {err.pos}): {err.msg}") from None
+
+
+# --------------------------------------------------------------------------------------------
+# Field checks
+# --------------------------------------------------------------------------------------------
+
+def _field(rec: dict, table: str, name: str, i: int) -> Any:
+    try:
+        return rec[name]
+    except KeyError:
+        tok = rec.get("token", f"#{i}")
+        raise CattrajError(f"{table}.json: record {tok} has no field '{name}'") from None
+
+
+def _str_field(rec: dict, table: str, name: str, i: int) -> str:
+    val = _field(rec, table, name, i)
+    if not isinstance(val, str):
+        raise CattrajError(f"{table}.json: record {rec.get('token', f'#{i}')} field '{name}' "
+                           f"is {type(val).__name__}, not a string")
+    return val
+
+
+def _vec(rec: dict, table: str, name: str, n: int, i: int) -> tuple[float, ...]:
+    """A list of ``n`` finite numbers (e.g. translation, rotation, size)."""
+    val = _field(rec, table, name, i)
+    tok = rec.get("token", f"#{i}")
+    if not isinstance(val, list) or len(val) != n or not all(
+            isinstance(v, (int, float)) and not isinstance(v, bool) for v in val):
+        raise CattrajError(f"{table}.json: record {tok} field '{name}' must be a list of {n} numbers, "
+                           f"got {val!r}")
+    if not all(math.isfinite(v) for v in val):
+        raise CattrajError(f"{table}.json: record {tok} field '{name}' has a non-finite value {val!r}")
+    return tuple(float(v) for v in val)
+
+
+def _int_field(rec: dict, table: str, name: str, i: int, default: int | None = None) -> int:
+    if default is not None and name not in rec:
+        return default
+    val = _field(rec, table, name, i)
+    if isinstance(val, bool) or not isinstance(val, int):
+        raise CattrajError(f"{table}.json: record {rec.get('token', f'#{i}')} field '{name}' "
+                           f"must be an integer, got {val!r}")
+    return val
+
+
+def _dangling(table: str, rec: dict, field: str, token: str, target: str) -> CattrajError:
+    return CattrajError(f"{table}.json: record {rec.get('token')} field '{field}' refers to "
+                        f"{target} token {token!r}, which does not exist")
+
+
+def _by_token(path: Path, table: str, keep: Callable[[dict, int], Any]) -> dict[str, Any]:
+    """Stream ``table`` into ``{token: keep(record, index)}`` (duplicates are an error)."""
+    out: dict[str, Any] = {}
+    for i, rec in enumerate(iter_json_array(path)):
+        tok = _str_field(rec, table, "token", i)
+        if tok in out:
+            raise CattrajError(f"{table}.json: token {tok} appears twice")
+        out[tok] = keep(rec, i)
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# The per-scene payload
+# --------------------------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class ScenePayload:
+    """Everything one worker needs to build one scene's log, read from the tables (no map).
+
+    Small and picklable: a few numpy arrays and tuples of strings. Shapes as in
+    :class:`cattraj.scene.Scene` (``S`` samples in time order, ``A`` annotations sorted by sample
+    then table order, ``I`` instances in instance-table order); global frame.
+    """
+
+    dataroot: str
+    version: str
+    name: str
+    token: str
+    description: str
+    location: str
+    sample_tokens: tuple[str, ...]
+    timestamps_us: np.ndarray  # (S,) int64
+    ego_translation: np.ndarray  # (S, 3)
+    ego_rotation: np.ndarray  # (S, 4) wxyz
+    instance_tokens: tuple[str, ...]
+    instance_categories: tuple[str, ...]
+    ann_tokens: tuple[str, ...]
+    ann_sample: np.ndarray  # (A,) int32
+    ann_instance: np.ndarray  # (A,) int32
+    ann_translation: np.ndarray  # (A, 3)
+    ann_size: np.ndarray  # (A, 3) w, l, h
+    ann_rotation: np.ndarray  # (A, 4) wxyz
+    ann_prev: np.ndarray  # (A,) int32, -1 when none
+    ann_next: np.ndarray  # (A,) int32
+    ann_visibility: tuple[str, ...]
+    ann_attributes: tuple[tuple[str, ...], ...]
+    ann_num_lidar_pts: np.ndarray  # (A,) int32
+    ann_num_radar_pts: np.ndarray  # (A,) int32
+    prediction_tokens: tuple[str, ...]
+
+    def region_points_xy(self) -> np.ndarray:
+        """``(S + A, 2)`` global xy of every ego pose and annotation (the scene's footprint)."""
+        return np.concatenate([self.ego_translation[:, :2], self.ann_translation[:, :2]], axis=0)
+
+
+def _check_paths(dataroot: Path, version: str) -> Path:
+    if not dataroot.is_dir():
+        raise CattrajError(f"dataroot {dataroot} does not exist or is not a folder")
+    table_root = dataroot / version
+    if not table_root.is_dir():
+        found = sorted(p.name for p in dataroot.iterdir() if p.is_dir() and (p / "scene.json").is_file())
+        listing = ", ".join(found) if found else "none"
+        raise CattrajError(f"version folder {table_root} does not exist (versions in {dataroot}: {listing})")
+    for table in READ_TABLES:
+        if not (table_root / f"{table}.json").is_file():
+            raise CattrajError(f"missing table file {table_root / f'{table}.json'}")
+    return table_root
+
+
+def list_scene_names(dataroot: Path, version: str) -> list[str]:
+    """The names of the scenes in ``<dataroot>/<version>/scene.json``, in table order."""
+    table_root = _check_paths(Path(dataroot), version)
+    return [_str_field(r, "scene", "name", i) for i, r in enumerate(iter_json_array(table_root / "scene.json"))]
+
+
+def _short_list(names: list[str], limit: int = 20) -> str:
+    shown = ", ".join(names[:limit])
+    return shown + (f", ... ({len(names)} in all)" if len(names) > limit else "")
+
+
+class _SceneBuf:
+    """Per-scene accumulation while the big tables stream by."""
+
+    __slots__ = ("samples", "anns")
+
+    def __init__(self) -> None:
+        self.samples: list[tuple[int, int, str]] = []  # (timestamp, table index, token)
+        self.anns: list[tuple] = []
+
+
+def read_scenes(dataroot: Path, version: str, scene_names: list[str] | None = None) -> list[ScenePayload]:
+    """Read and validate the tables; return one payload per selected scene, in scene-table order.
+
+    Args:
+        dataroot: the nuScenes dataroot (holding ``<version>/`` and ``maps/``).
+        version: the version folder, e.g. ``v1.0-mini``.
+        scene_names: the scenes to read (``None``: all of them). Unknown names raise.
+
+    Raises:
+        CattrajError: for any bad input (see the module docstring).
+    """
+    dataroot = Path(dataroot)
+    root = _check_paths(dataroot, version)
+
+    def table(name: str) -> Path:
+        return root / f"{name}.json"
+
+    # Small tables first: whole, but reduced to the fields we use.
+    categories = _by_token(table("category"), "category", lambda r, i: _str_field(r, "category", "name", i))
+    attributes = _by_token(table("attribute"), "attribute", lambda r, i: _str_field(r, "attribute", "name", i))
+    visibilities = _by_token(table("visibility"), "visibility", lambda r, i: r.get("level", ""))
+    sensors = _by_token(table("sensor"), "sensor", lambda r, i: _str_field(r, "sensor", "channel", i))
+    lidar_cs: set[str] = set()
+    calibrated = _by_token(table("calibrated_sensor"), "calibrated_sensor",
+                           lambda r, i: _str_field(r, "calibrated_sensor", "sensor_token", i))
+    for cs_tok, sensor_tok in calibrated.items():
+        if sensor_tok not in sensors:
+            raise _dangling("calibrated_sensor", {"token": cs_tok}, "sensor_token", sensor_tok, "sensor")
+        if sensors[sensor_tok] == LIDAR_CHANNEL:
+            lidar_cs.add(cs_tok)
+
+    def log_location(r: dict, i: int) -> str:
+        loc = _str_field(r, "log", "location", i)
+        if loc not in LOCATIONS:
+            raise CattrajError(f"log.json: record {r.get('token')} has unknown location {loc!r} "
+                               f"(known: {', '.join(LOCATIONS)})")
+        return loc
+
+    logs = _by_token(table("log"), "log", log_location)
+    for i, rec in enumerate(iter_json_array(table("map"))):
+        for log_tok in _field(rec, "map", "log_tokens", i):
+            if log_tok not in logs:
+                raise _dangling("map", rec, "log_tokens", log_tok, "log")
+
+    scene_recs = list(iter_json_array(table("scene")))
+    all_names = [_str_field(r, "scene", "name", i) for i, r in enumerate(scene_recs)]
+    if scene_names is None:
+        wanted = list(range(len(scene_recs)))
+    else:
+        index = {n: i for i, n in enumerate(all_names)}
+        missing = [n for n in scene_names if n not in index]
+        if missing:
+            raise CattrajError(f"unknown scene {missing[0]!r} in {root} (scenes: {_short_list(all_names)})")
+        wanted = sorted({index[n] for n in scene_names})
+    scene_tok_to_idx: dict[str, int] = {}
+    for i, rec in enumerate(scene_recs):
+        tok = _str_field(rec, "scene", "token", i)
+        log_tok = _str_field(rec, "scene", "log_token", i)
+        if log_tok not in logs:
+            raise _dangling("scene", rec, "log_token", log_tok, "log")
+        scene_tok_to_idx[tok] = i
+    bufs = {i: _SceneBuf() for i in wanted}
+
+    # sample: keep token -> scene for every sample (to check references), details for the wanted.
+    sample_scene: dict[str, int] = {}
+    for i, rec in enumerate(iter_json_array(table("sample"))):
+        tok = _str_field(rec, "sample", "token", i)
+        scene_tok = _str_field(rec, "sample", "scene_token", i)
+        si = scene_tok_to_idx.get(scene_tok)
+        if si is None:
+            raise _dangling("sample", rec, "scene_token", scene_tok, "scene")
+        ts = _int_field(rec, "sample", "timestamp", i)
+        sample_scene[tok] = si
+        if si in bufs:
+            bufs[si].samples.append((ts, i, tok))
+
+    # sample_data: only LIDAR_TOP key frames of wanted samples are kept (sample -> ego_pose token).
+    sample_ego: dict[str, str] = {}
+    for i, rec in enumerate(iter_json_array(table("sample_data"))):
+        cs = _str_field(rec, "sample_data", "calibrated_sensor_token", i)
+        if cs not in calibrated:
+            raise _dangling("sample_data", rec, "calibrated_sensor_token", cs, "calibrated_sensor")
+        samp = _str_field(rec, "sample_data", "sample_token", i)
+        si = sample_scene.get(samp)
+        if si is None:
+            raise _dangling("sample_data", rec, "sample_token", samp, "sample")
+        if cs in lidar_cs and rec.get("is_key_frame") is True and si in bufs:
+            if samp in sample_ego:
+                raise CattrajError(f"sample_data.json: sample {samp} has two {LIDAR_CHANNEL} key frames "
+                                   f"({rec.get('token')} and an earlier one)")
+            sample_ego[samp] = _str_field(rec, "sample_data", "ego_pose_token", i)
+
+    ego_needed = {tok: samp for samp, tok in sample_ego.items()}
+    ego_poses: dict[str, tuple[tuple[float, ...], tuple[float, ...]]] = {}
+    for i, rec in enumerate(iter_json_array(table("ego_pose"))):
+        tok = rec.get("token")
+        if tok in ego_needed:
+            ego_poses[tok] = (_vec(rec, "ego_pose", "translation", 3, i),
+                              _vec(rec, "ego_pose", "rotation", 4, i))
+    for tok, samp in ego_needed.items():
+        if tok not in ego_poses:
+            raise CattrajError(f"sample_data.json: the {LIDAR_CHANNEL} key frame of sample {samp} has "
+                               f"field 'ego_pose_token' {tok!r}, which is not in ego_pose.json")
+
+    # instance: token -> (table index, category name).
+    def inst_category(r: dict, i: int) -> tuple[int, str]:
+        cat = _str_field(r, "instance", "category_token", i)
+        if cat not in categories:
+            raise _dangling("instance", r, "category_token", cat, "category")
+        return i, categories[cat]
+
+    instances = _by_token(table("instance"), "instance", inst_category)
+
+    # sample_annotation: validated for every record, kept for the wanted scenes.
+    T = "sample_annotation"
+    for i, rec in enumerate(iter_json_array(table(T))):
+        tok = _str_field(rec, T, "token", i)
+        samp = _str_field(rec, T, "sample_token", i)
+        si = sample_scene.get(samp)
+        if si is None:
+            raise _dangling(T, rec, "sample_token", samp, "sample")
+        inst = _str_field(rec, T, "instance_token", i)
+        if inst not in instances:
+            raise _dangling(T, rec, "instance_token", inst, "instance")
+        vis = rec.get("visibility_token", "") or ""
+        if vis and vis not in visibilities:
+            raise _dangling(T, rec, "visibility_token", vis, "visibility")
+        attr_toks = rec.get("attribute_tokens", [])
+        if not isinstance(attr_toks, list):
+            raise CattrajError(f"{T}.json: record {tok} field 'attribute_tokens' must be a list")
+        for a in attr_toks:
+            if a not in attributes:
+                raise _dangling(T, rec, "attribute_tokens", a, "attribute")
+        trans = _vec(rec, T, "translation", 3, i)
+        size = _vec(rec, T, "size", 3, i)
+        rot = _vec(rec, T, "rotation", 4, i)
+        prev = rec.get("prev", "") or ""
+        nxt = rec.get("next", "") or ""
+        if si in bufs:
+            bufs[si].anns.append((tok, samp, inst, trans, size, rot, prev, nxt, vis,
+                                  tuple(attributes[a] for a in attr_toks),
+                                  _int_field(rec, T, "num_lidar_pts", i, default=0),
+                                  _int_field(rec, T, "num_radar_pts", i, default=0)))
+
+    pred = _read_prediction_scenes(dataroot)
+
+    payloads = []
+    for si in wanted:
+        rec = scene_recs[si]
+        log_tok = rec["log_token"]
+        payloads.append(_build_payload(dataroot, version, rec, logs[log_tok], bufs[si], sample_ego,
+                                       ego_poses, instances, pred.get(all_names[si], [])))
+    return payloads
+
+
+def _read_prediction_scenes(dataroot: Path) -> dict[str, list[str]]:
+    """``maps/prediction/prediction_scenes.json`` as ``{scene: [token]}`` (``{}`` when absent)."""
+    path = dataroot / PREDICTION_SCENES
+    if not path.is_file():
+        return {}
+    data = load_json(path)
+    if not isinstance(data, dict) or not all(
+            isinstance(v, list) and all(isinstance(t, str) for t in v) for v in data.values()):
+        raise CattrajError(f"{path}: must be an object mapping scene names to lists of "
+                           f"'<instance>_<sample>' strings")
+    return data
+
+
+def _build_payload(dataroot: Path, version: str, scene_rec: dict, location: str, buf: _SceneBuf,
+                   sample_ego: dict[str, str], ego_poses: dict, instances: dict[str, tuple[int, str]],
+                   pred_tokens: list[str]) -> ScenePayload:
+    name = scene_rec["name"]
+    samples = sorted(buf.samples)  # time order; ties keep table order
+    sample_tokens = tuple(t for _, _, t in samples)
+    sample_index = {t: k for k, t in enumerate(sample_tokens)}
+    ego_t = np.zeros((len(samples), 3))
+    ego_r = np.zeros((len(samples), 4))
+    for k, tok in enumerate(sample_tokens):
+        ego_tok = sample_ego.get(tok)
+        if ego_tok is None:
+            raise CattrajError(f"sample_data.json: sample {tok} of scene {name} has no "
+                               f"{LIDAR_CHANNEL} key frame (needed for the ego pose)")
+        ego_t[k], ego_r[k] = ego_poses[ego_tok]
+
+    anns = sorted(buf.anns, key=lambda a: sample_index[a[1]])  # stable: table order within a sample
+    inst_set = {a[2] for a in anns}
+    inst_tokens = tuple(sorted(inst_set, key=lambda t: instances[t][0]))
+    inst_index = {t: k for k, t in enumerate(inst_tokens)}
+    ann_index = {a[0]: k for k, a in enumerate(anns)}
+    if len(ann_index) != len(anns):
+        raise CattrajError(f"sample_annotation.json: a token of scene {name} appears twice")
+
+    def link(a: tuple, field: str, tok: str) -> int:
+        if not tok:
+            return -1
+        k = ann_index.get(tok)
+        if k is None:
+            raise CattrajError(f"sample_annotation.json: record {a[0]} field '{field}' refers to token "
+                               f"{tok!r}, which is not an annotation of scene {name}")
+        return k
+
+    n = len(anns)
+    pred = []
+    for tok in pred_tokens:
+        parts = tok.split("_")
+        if len(parts) != 2 or parts[0] not in inst_index or parts[1] not in sample_index:
+            raise CattrajError(f"{dataroot / PREDICTION_SCENES}: token {tok!r} of scene {name} does not "
+                               f"name an instance and a sample of that scene")
+        pred.append(tok)
+    return ScenePayload(
+        dataroot=str(dataroot), version=version, name=name, token=scene_rec["token"],
+        description=str(scene_rec.get("description", "")), location=location,
+        sample_tokens=sample_tokens,
+        timestamps_us=np.array([s[0] for s in samples], dtype=np.int64),
+        ego_translation=ego_t, ego_rotation=ego_r,
+        instance_tokens=inst_tokens,
+        instance_categories=tuple(instances[t][1] for t in inst_tokens),
+        ann_tokens=tuple(a[0] for a in anns),
+        ann_sample=np.array([sample_index[a[1]] for a in anns], dtype=np.int32),
+        ann_instance=np.array([inst_index[a[2]] for a in anns], dtype=np.int32),
+        ann_translation=np.array([a[3] for a in anns], dtype=np.float64).reshape(n, 3),
+        ann_size=np.array([a[4] for a in anns], dtype=np.float64).reshape(n, 3),
+        ann_rotation=np.array([a[5] for a in anns], dtype=np.float64).reshape(n, 4),
+        ann_prev=np.array([link(a, "prev", a[6]) for a in anns], dtype=np.int32),
+        ann_next=np.array([link(a, "next", a[7]) for a in anns], dtype=np.int32),
+        ann_visibility=tuple(a[8] for a in anns),
+        ann_attributes=tuple(a[9] for a in anns),
+        ann_num_lidar_pts=np.array([a[10] for a in anns], dtype=np.int32),
+        ann_num_radar_pts=np.array([a[11] for a in anns], dtype=np.int32),
+        prediction_tokens=tuple(pred),
+    )
