@@ -1,0 +1,231 @@
+"""The JSON side of the cattraj log format: channel schemas and the checked decoding of messages.
+
+This module turns the per-sample parts of a :class:`cattraj.scene.Scene` into JSON messages and
+back, checking every field it reads. It knows nothing of MCAP containers
+(``cattraj.logformat_container``) or viewer topics (``cattraj.logformat_viewer``).
+
+Floats are written with Python's ``repr`` (what :func:`json.dumps` does), which round-trips every
+finite float64 bit-exactly; NaN and infinities are refused at write time.
+
+The JSON schemas below are stored in the log's schema records (encoding ``jsonschema``) for viewers
+and humans. They are not interpreted at read time: ``jsonschema`` is not a dependency, and a generic
+validator costs far more than these direct, column-at-a-time checks. Instead the decoders check the
+same required fields and types, and ``tests/test_logformat.py`` deletes every required field of every
+schema in turn and asserts that the reader refuses the log, which keeps the two in sync.
+Known laxity: numpy coerces a JSON ``true`` mixed into a number array to 1; that is not refused.
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+import numpy as np
+
+from cattraj.errors import CattrajError
+
+_NUM: dict[str, Any] = {"type": "number"}
+_STR: dict[str, Any] = {"type": "string"}
+
+
+def _vec(n: int, what: str) -> dict[str, Any]:
+    return {"type": "array", "items": _NUM, "minItems": n, "maxItems": n, "description": what}
+
+
+SAMPLE_SCHEMA_NAME = "nusc.Sample"
+EGO_SCHEMA_NAME = "nusc.EgoPose"
+ANNOTATIONS_SCHEMA_NAME = "nusc.Annotations"
+_DRAFT = "https://json-schema.org/draft/2020-12/schema"
+
+#: ``/nusc/sample``: one message per sample (key frame).
+SAMPLE_SCHEMA: dict[str, Any] = {
+    "$schema": _DRAFT,
+    "title": SAMPLE_SCHEMA_NAME,
+    "description": "One nuScenes sample (2 Hz key frame) of the scene.",
+    "type": "object",
+    "properties": {
+        "token": {"type": "string", "description": "sample token"},
+        "index": {"type": "integer", "minimum": 0, "description": "position in the scene, 0-based"},
+        "timestamp_us": {"type": "integer", "minimum": 0, "description": "microseconds (nuScenes)"},
+        "scene_token": {"type": "string", "description": "token of the scene it belongs to"},
+    },
+    "required": ["token", "index", "timestamp_us", "scene_token"],
+}
+
+#: ``/nusc/ego``: the LIDAR_TOP key frame's ego pose of each sample, global (map) frame.
+EGO_SCHEMA: dict[str, Any] = {
+    "$schema": _DRAFT,
+    "title": EGO_SCHEMA_NAME,
+    "description": "Ego pose at a sample, global (map) frame, metres and radians.",
+    "type": "object",
+    "properties": {
+        "sample_token": _STR,
+        "translation": _vec(3, "x, y, z in metres, global frame"),
+        "rotation": _vec(4, "quaternion w, x, y, z (nuScenes order), global frame"),
+        "yaw": {"type": "number", "description": "radians CCW from global +x, derived from rotation"},
+    },
+    "required": ["sample_token", "translation", "rotation", "yaw"],
+}
+
+_ANNOTATION_ITEM: dict[str, Any] = {
+    "type": "object",
+    "properties": {
+        "token": {"type": "string", "description": "sample_annotation token"},
+        "instance_token": _STR,
+        "category": {"type": "string", "description": "nuScenes category name, e.g. vehicle.car"},
+        "translation": _vec(3, "box centre x, y, z in metres, global frame"),
+        "size": _vec(3, "width, length, height in metres (nuScenes wlh order)"),
+        "rotation": _vec(4, "quaternion w, x, y, z, global frame"),
+        "yaw": {"type": "number", "description": "radians CCW from global +x, derived from rotation"},
+        "prev": {"type": "string", "description": "previous annotation of the instance, '' if none"},
+        "next": {"type": "string", "description": "next annotation of the instance, '' if none"},
+        "visibility": {"type": "string", "description": "visibility level token, '' if unknown"},
+        "attributes": {"type": "array", "items": _STR, "description": "attribute names"},
+        "num_lidar_pts": {"type": "integer"},
+        "num_radar_pts": {"type": "integer"},
+    },
+    "required": ["token", "instance_token", "category", "translation", "size", "rotation", "yaw",
+                 "prev", "next", "visibility", "attributes", "num_lidar_pts", "num_radar_pts"],
+}
+
+#: ``/nusc/annotations``: every annotation of one sample, in table order.
+ANNOTATIONS_SCHEMA: dict[str, Any] = {
+    "$schema": _DRAFT,
+    "title": ANNOTATIONS_SCHEMA_NAME,
+    "description": "The sample_annotation records of one sample, global (map) frame.",
+    "type": "object",
+    "properties": {
+        "sample_token": _STR,
+        "annotations": {"type": "array", "items": _ANNOTATION_ITEM},
+    },
+    "required": ["sample_token", "annotations"],
+}
+
+#: The required fields of one annotation record (``ANNOTATIONS_SCHEMA`` items), in record order.
+ANNOTATION_FIELDS: tuple[str, ...] = tuple(_ANNOTATION_ITEM["required"])
+
+
+def dumps(obj: Any) -> bytes:
+    """Compact, deterministic JSON bytes (floats by ``repr``; NaN refused with ValueError)."""
+    return json.dumps(obj, separators=(",", ":"), allow_nan=False).encode("utf-8")
+
+
+def schema_bytes(schema: dict[str, Any]) -> bytes:
+    """The bytes stored in a JSON schema record (canonical: sorted keys, compact)."""
+    return json.dumps(schema, sort_keys=True, separators=(",", ":")).encode("utf-8")
+
+
+def loads(data: bytes | str, where: str) -> Any:
+    """Parse JSON, raising :class:`CattrajError` that names ``where`` on failure."""
+    try:
+        return json.loads(data)
+    except (ValueError, UnicodeDecodeError, RecursionError) as ex:
+        raise CattrajError(f"{where}: not valid JSON ({ex})") from None
+
+
+# ----------------------------------------------------------------------------------------------
+# Field checks. Every failure names the place (``where``: file, topic, sample) and the field.
+
+
+def _fail(where: str, field: str, what: str) -> CattrajError:
+    return CattrajError(f"{where}: field '{field}' {what}")
+
+
+def as_object(obj: Any, where: str) -> dict[str, Any]:
+    """``obj`` if it is a JSON object, else a :class:`CattrajError`."""
+    if not isinstance(obj, dict):
+        raise CattrajError(f"{where}: expected a JSON object, got {type(obj).__name__}")
+    return obj
+
+
+def req(obj: dict[str, Any], key: str, where: str) -> Any:
+    """A required field's value."""
+    try:
+        return obj[key]
+    except KeyError:
+        raise _fail(where, key, "is missing") from None
+
+
+def req_str(obj: dict[str, Any], key: str, where: str) -> str:
+    """A required string field."""
+    v = req(obj, key, where)
+    if type(v) is not str:
+        raise _fail(where, key, f"must be a string, got {type(v).__name__}")
+    return v
+
+
+def req_int(obj: dict[str, Any], key: str, where: str, lo: int = -(2**63), hi: int = 2**63 - 1) -> int:
+    """A required integer field within ``[lo, hi]``."""
+    v = req(obj, key, where)
+    if type(v) is not int:
+        raise _fail(where, key, f"must be an integer, got {type(v).__name__}")
+    if not lo <= v <= hi:
+        raise _fail(where, key, f"is out of range: {v}")
+    return v
+
+
+def req_num(obj: dict[str, Any], key: str, where: str) -> float:
+    """A required number field."""
+    v = req(obj, key, where)
+    if type(v) not in (int, float):
+        raise _fail(where, key, f"must be a number, got {type(v).__name__}")
+    return float(v)
+
+
+def num_array(values: Any, shape: tuple[int, ...], field: str, where: str) -> np.ndarray:
+    """Nested lists of JSON numbers as a float64 array of exactly ``shape`` (``-1``: any length)."""
+    if shape[0] == -1 and isinstance(values, list) and not values:
+        return np.zeros((0,) + shape[1:], np.float64)
+    try:
+        arr = np.asarray(values)
+    except ValueError:
+        raise _fail(where, field, "is a ragged array") from None
+    if arr.dtype.kind not in "iuf":
+        raise _fail(where, field, "must hold numbers only")
+    if arr.ndim != len(shape) or any(s not in (-1, a) for s, a in zip(shape, arr.shape)):
+        want = ", ".join("n" if s == -1 else str(s) for s in shape)
+        raise _fail(where, field, f"has shape {arr.shape}, expected ({want})")
+    return arr.astype(np.float64, copy=False)
+
+
+def int_array(values: list[Any], field: str, where: str) -> np.ndarray:
+    """A list of JSON integers as an int32 array, refusing non-integers and values outside int32."""
+    if not values:
+        return np.zeros(0, np.int32)
+    arr = np.asarray(values)
+    if arr.dtype.kind not in "iu" or arr.ndim != 1:
+        raise _fail(where, field, "must hold integers only")
+    if arr.min() < -(2**31) or arr.max() >= 2**31:
+        raise _fail(where, field, "is outside the int32 range")
+    return arr.astype(np.int32)
+
+
+def str_column(values: list[Any], field: str, where: str) -> tuple[str, ...]:
+    """A list of strings as a tuple, refusing anything else (type check at C speed)."""
+    if values and set(map(type, values)) != {str}:
+        i = next(i for i, v in enumerate(values) if type(v) is not str)
+        raise _fail(f"{where}, record {i}", field, f"must be a string, got {type(values[i]).__name__}")
+    return tuple(values)
+
+
+def str_list(v: Any, field: str, where: str) -> tuple[str, ...]:
+    """A JSON list of strings as a tuple."""
+    if type(v) is not list or (v and set(map(type, v)) != {str}):
+        raise _fail(where, field, "must be a list of strings")
+    return tuple(v)
+
+
+def column(records: list[dict[str, Any]], key: str, where: str) -> list[Any]:
+    """The values of ``key`` in every record, naming the first record that lacks it."""
+    try:
+        return [r[key] for r in records]
+    except KeyError:
+        i = next(i for i, r in enumerate(records) if key not in r)
+        raise _fail(f"{where}, record {i}", key, "is missing") from None
+
+
+def object_list(v: Any, field: str, where: str) -> list[dict[str, Any]]:
+    """A JSON list of objects."""
+    if type(v) is not list or (v and set(map(type, v)) != {dict}):
+        raise _fail(where, field, "must be a list of objects")
+    return v

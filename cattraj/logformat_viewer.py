@@ -1,0 +1,221 @@
+"""The viewer topics of a cattraj log, in Foxglove protobuf schemas (``foxglove-schemas-protobuf``).
+
+They exist so that a log opens natively in Foxglove / Lichtblick and converts in ``rerun mcap``;
+nothing in cattraj reads them back (the model data live on the JSON channels and attachments).
+Everything is in the frame ``map`` (the nuScenes global frame); the ego frame is ``base_link``.
+
+* ``/tf``: ``foxglove.FrameTransform`` map -> base_link at every sample.
+* ``/markers/annotations``: ``foxglove.SceneUpdate`` per sample: one ``SceneEntityDeletion`` ALL,
+  then one entity per annotation (id = the full instance token) holding one ``CubePrimitive``.
+* ``/map``: ``foxglove.Grid`` (RGBA uint8 cells) of the drivable area, walkways and crossings,
+  once at the first sample's time, pooled to at most :data:`GRID_MAX_CELLS` cells.
+* ``/map/lanes``: ``foxglove.SceneUpdate`` once: one entity per lane (id = lane token) with its
+  centreline as a ``LinePrimitive`` LINE_STRIP and an ``ArrowPrimitive`` at its end (direction).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import numpy as np
+from foxglove_schemas_protobuf.ArrowPrimitive_pb2 import ArrowPrimitive
+from foxglove_schemas_protobuf.Color_pb2 import Color
+from foxglove_schemas_protobuf.CubePrimitive_pb2 import CubePrimitive
+from foxglove_schemas_protobuf.FrameTransform_pb2 import FrameTransform
+from foxglove_schemas_protobuf.Grid_pb2 import Grid
+from foxglove_schemas_protobuf.KeyValuePair_pb2 import KeyValuePair
+from foxglove_schemas_protobuf.LinePrimitive_pb2 import LinePrimitive
+from foxglove_schemas_protobuf.PackedElementField_pb2 import PackedElementField
+from foxglove_schemas_protobuf.Point3_pb2 import Point3
+from foxglove_schemas_protobuf.Pose_pb2 import Pose
+from foxglove_schemas_protobuf.Quaternion_pb2 import Quaternion
+from foxglove_schemas_protobuf.SceneEntity_pb2 import SceneEntity
+from foxglove_schemas_protobuf.SceneEntityDeletion_pb2 import SceneEntityDeletion
+from foxglove_schemas_protobuf.SceneUpdate_pb2 import SceneUpdate
+from foxglove_schemas_protobuf.Vector2_pb2 import Vector2
+from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
+from google.protobuf.timestamp_pb2 import Timestamp
+from mcap_protobuf.schema import build_file_descriptor_set
+
+from cattraj.classes import class_of_category
+from cattraj.scene import Lane, MapLayers
+
+TOPIC_TF = "/tf"
+TOPIC_MARKERS = "/markers/annotations"
+TOPIC_MAP = "/map"
+TOPIC_LANES = "/map/lanes"
+MAP_FRAME = "map"
+EGO_FRAME = "base_link"
+
+#: Viewer topic -> protobuf message class (its full name is the MCAP schema name).
+VIEWER_TOPICS: dict[str, type] = {
+    TOPIC_TF: FrameTransform,
+    TOPIC_MARKERS: SceneUpdate,
+    TOPIC_MAP: Grid,
+    TOPIC_LANES: SceneUpdate,
+}
+
+#: RGB (0-255) of every class group (``cattraj.classes.CLASS_GROUPS``), shared with ``viz``.
+CLASS_COLORS: dict[str, tuple[int, int, int]] = {
+    "car": (0, 114, 178),
+    "truck": (230, 159, 0),
+    "bus": (213, 94, 0),
+    "motorcycle": (204, 121, 167),
+    "bicycle": (0, 158, 115),
+    "pedestrian": (200, 0, 120),
+    "static": (128, 128, 128),
+    "other": (60, 60, 60),
+}
+EGO_COLOR: tuple[int, int, int] = (220, 30, 30)
+#: RGB of the map layers in the ``/map`` grid, painted in this order (later ones on top).
+GRID_LAYER_COLORS: dict[str, tuple[int, int, int]] = {
+    "drivable_area": (110, 110, 110),
+    "walkway": (70, 130, 200),
+    "ped_crossing": (235, 225, 120),
+}
+#: The ``/map`` grid is max-pooled by the smallest integer factor that keeps it at or under this
+#: many cells (4 MiB of RGBA), so that it fits one 1-4 MiB chunk.
+GRID_MAX_CELLS = 1 << 20
+_LANE_COLORS = {"lane": (0.95, 0.95, 0.95, 0.9), "lane_connector": (0.55, 0.8, 1.0, 0.9)}
+
+
+def timestamp(ts_us: int) -> Timestamp:
+    """A protobuf ``Timestamp`` from integer microseconds."""
+    return Timestamp(seconds=ts_us // 1_000_000, nanos=(ts_us % 1_000_000) * 1000)
+
+
+def _color(rgb: tuple[int, int, int], a: float) -> Color:
+    return Color(r=rgb[0] / 255.0, g=rgb[1] / 255.0, b=rgb[2] / 255.0, a=a)
+
+
+def _quat(wxyz: Sequence[float]) -> Quaternion:
+    """nuScenes (w, x, y, z) -> Foxglove's (x, y, z, w) message."""
+    return Quaternion(x=float(wxyz[1]), y=float(wxyz[2]), z=float(wxyz[3]), w=float(wxyz[0]))
+
+
+def file_descriptor_set(cls: type) -> bytes:
+    """The schema record data of a protobuf message class (its ``FileDescriptorSet``)."""
+    return build_file_descriptor_set(cls).SerializeToString(deterministic=True)
+
+
+def encode(msg) -> bytes:
+    """Deterministic protobuf bytes."""
+    return msg.SerializeToString(deterministic=True)
+
+
+def frame_transform(ts_us: int, translation: np.ndarray, rotation_wxyz: np.ndarray) -> bytes:
+    """``/tf``: the ego pose as map -> base_link."""
+    t = translation
+    return encode(FrameTransform(
+        timestamp=timestamp(ts_us), parent_frame_id=MAP_FRAME, child_frame_id=EGO_FRAME,
+        translation=Vector3(x=float(t[0]), y=float(t[1]), z=float(t[2])), rotation=_quat(rotation_wxyz)))
+
+
+def annotation_update(ts_us: int, ann_tokens: Sequence[str], instance_tokens: Sequence[str],
+                      categories: Sequence[str], translation: Sequence[Sequence[float]],
+                      size_wlh: Sequence[Sequence[float]],
+                      rotation_wxyz: Sequence[Sequence[float]]) -> bytes:
+    """``/markers/annotations`` of one sample: delete everything, then one cube per annotation.
+
+    Shapes (arrays or nested lists): ``translation (n, 3)``, ``size_wlh (n, 3)``,
+    ``rotation_wxyz (n, 4)``, global frame.
+    The cube's x edge is the box length, y its width (the Foxglove box frame is x forward).
+    """
+    stamp = timestamp(ts_us)
+    colors = {c: _color(CLASS_COLORS[c], 0.6) for c in CLASS_COLORS}
+    entities = []
+    for i, token in enumerate(ann_tokens):
+        t, s = translation[i], size_wlh[i]
+        cls = class_of_category(categories[i])
+        cube = CubePrimitive(
+            pose=Pose(position=Vector3(x=float(t[0]), y=float(t[1]), z=float(t[2])),
+                      orientation=_quat(rotation_wxyz[i])),
+            size=Vector3(x=float(s[1]), y=float(s[0]), z=float(s[2])), color=colors[cls])
+        entities.append(SceneEntity(
+            timestamp=stamp, frame_id=MAP_FRAME, id=instance_tokens[i], frame_locked=False,
+            metadata=[KeyValuePair(key="category", value=categories[i]),
+                      KeyValuePair(key="class", value=cls),
+                      KeyValuePair(key="annotation_token", value=token)],
+            cubes=[cube]))
+    return encode(SceneUpdate(
+        deletions=[SceneEntityDeletion(timestamp=stamp, type=SceneEntityDeletion.Type.ALL)],
+        entities=entities))
+
+
+def grid_factor(shape: tuple[int, int]) -> int:
+    """The pooling factor of the ``/map`` grid for masks of ``shape`` (H, W)."""
+    h, w = shape
+    f = max(1, math.ceil(math.sqrt(h * w / GRID_MAX_CELLS)))
+    while math.ceil(h / f) * math.ceil(w / f) > GRID_MAX_CELLS:
+        f += 1
+    return f
+
+
+def _pool(mask: np.ndarray, f: int) -> np.ndarray:
+    """Max-pool a ``(H, W)`` {0, 1} mask by ``f`` (ragged edges pool over what is there).
+
+    OR of the ``f * f`` strided views: ~100x faster than a reshape-and-max over strided axes.
+    """
+    if f == 1:
+        return mask
+    h, w = mask.shape
+    out = np.zeros((-(-h // f), -(-w // f)), np.uint8)
+    for dy in range(f):
+        for dx in range(f):
+            sub = mask[dy::f, dx::f]
+            out[:sub.shape[0], :sub.shape[1]] |= sub
+    return out
+
+
+def map_grid(ts_us: int, layers: MapLayers) -> bytes | None:
+    """``/map``: the grid of the drivable area, walkways and crossings, or None without masks.
+
+    Row ``r`` of the grid covers global ``y`` from ``origin_y + r * cell``; rows grow with y, as in
+    the masks, so the grid's pose is the crop's corner with no rotation.
+    """
+    present = [name for name in GRID_LAYER_COLORS if name in layers.masks]
+    if not present:
+        return None
+    f = grid_factor(layers.shape)
+    rgba: np.ndarray | None = None
+    for name in present:
+        m = _pool(layers.masks[name], f).astype(bool)
+        if rgba is None:
+            rgba = np.zeros(m.shape + (4,), np.uint8)
+        rgba[m] = GRID_LAYER_COLORS[name] + (255,)
+    assert rgba is not None
+    hp, wp = rgba.shape[:2]
+    x0, y0 = layers.origin_xy
+    cell = layers.resolution * f
+    fields = [PackedElementField(name=n, offset=i, type=PackedElementField.NumericType.UINT8)
+              for i, n in enumerate(("red", "green", "blue", "alpha"))]
+    return encode(Grid(
+        timestamp=timestamp(ts_us), frame_id=MAP_FRAME,
+        pose=Pose(position=Vector3(x=float(x0), y=float(y0), z=0.0),
+                  orientation=Quaternion(x=0.0, y=0.0, z=0.0, w=1.0)),
+        column_count=wp, cell_size=Vector2(x=cell, y=cell), row_stride=4 * wp, cell_stride=4,
+        fields=fields, data=rgba.tobytes()))
+
+
+def lanes_update(ts_us: int, lanes: tuple[Lane, ...]) -> bytes:
+    """``/map/lanes``: one entity per lane: its centreline and an arrow at its end."""
+    stamp = timestamp(ts_us)
+    entities = []
+    for lane in lanes:
+        poses = lane.poses
+        r, g, b, a = _LANE_COLORS[lane.kind]
+        color = Color(r=r, g=g, b=b, a=a)
+        line = LinePrimitive(type=LinePrimitive.Type.LINE_STRIP, thickness=0.15, color=color,
+                             points=[Point3(x=float(x), y=float(y), z=0.0) for x, y, _ in poses.tolist()])
+        arrows = []
+        if len(poses):
+            x, y, yaw = poses[-1].tolist()
+            arrows.append(ArrowPrimitive(
+                pose=Pose(position=Vector3(x=x, y=y, z=0.0),
+                          orientation=Quaternion(x=0.0, y=0.0, z=math.sin(yaw / 2), w=math.cos(yaw / 2))),
+                shaft_length=0.8, shaft_diameter=0.15, head_length=0.6, head_diameter=0.5, color=color))
+        entities.append(SceneEntity(
+            timestamp=stamp, frame_id=MAP_FRAME, id=lane.token, frame_locked=True,
+            metadata=[KeyValuePair(key="kind", value=lane.kind)], lines=[line], arrows=arrows))
+    return encode(SceneUpdate(entities=entities))
