@@ -1,0 +1,676 @@
+"""Traffic simulation of one synthetic scene on a location's road network (local frame).
+
+Road users drive along the lane and lane-connector centrelines the map describes. Each follows an
+IDM leader (car-following with braking behind slower or stopped traffic), slows for curves by its
+class's lateral-acceleration limit, obeys traffic signals at 4-way junctions and a stop sign on a T
+junction's stem, yields to oncoming traffic before a far-side turn, yields to pedestrians on
+crosswalks, picks straight / left / right at every junction, and changes lanes (to reach the lane
+of its chosen turn, or to pass a slow leader). Buses and some cars make a kerbside stop. The ego
+vehicle drives the same way. Pedestrians walk the walkway graph, pause, and cross at crosswalks
+(on the red of the road they cross at signals, on a gap elsewhere). Parked vehicles fill carpark
+slots; barriers and cones stand by the kerb.
+
+Agents live in a square region round one junction: they enter at its border (or are there at the
+start) and leave when they cross it, so tracks start and end at different samples. Output is
+sampled every 0.5 s: :class:`Track` per agent, :attr:`SceneSim.ego` per sample.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from converters.synth.agents import (PED_MIX, PROFILES, ROAD_MIX, ROAD_MUST, draw_category, draw_size)
+from converters.synth.roadnet import CROSS_WIDTH, DIRS, WALK_WIDTH, Lane, Network
+
+DT = 0.25  # simulation step (s)
+SAMPLE_DT = 0.5  # annotation period (s)
+WARMUP = 6.0  # simulated seconds before the first sample
+REGION_HALF = 100.0  # half-size of the square region round the scene's junction (m)
+LOOKAHEAD = 80.0
+MAX_AGENTS = 60
+
+
+@dataclass
+class Track:
+    """One annotated agent: ``rows`` are ``(sample_index, x, y, yaw, speed)`` in the local frame."""
+
+    category: str
+    size: tuple[float, float, float]
+    kind: str  # vehicle / pedestrian / parked / static
+    rows: list[tuple[int, float, float, float, float]] = field(default_factory=list)
+
+
+class _Veh:
+    __slots__ = ("track", "w", "l", "lane", "s", "v", "v0", "a_max", "b", "T", "s0", "a_lat", "route",
+                 "lc_from", "lc_t", "lc_dur", "lc_d0", "kerb_off", "ego", "stop_done", "stop_wait",
+                 "dwell", "x", "y", "yaw", "alive", "bike")
+
+    def __init__(self, track: Track, category: str, rng: np.random.Generator, lane: int, s: float,
+                 ego: bool = False) -> None:
+        p = PROFILES[category]
+        self.track = track
+        self.w, self.l = track.size[0], track.size[1]
+        self.lane, self.s = lane, s
+        self.v0 = float(rng.uniform(*p.v0))
+        self.a_max, self.b, self.T, self.s0, self.a_lat = p.a, p.b, p.T * float(rng.uniform(0.85, 1.2)), p.s0, p.a_lat
+        self.v = self.v0 * float(rng.uniform(0.5, 0.9))
+        self.route: list[int] = []
+        self.lc_from, self.lc_t, self.lc_dur, self.lc_d0 = -1, 0.0, 0.0, 0.0
+        self.bike = category == "vehicle.bicycle"
+        self.kerb_off = 0.0
+        self.ego = ego
+        self.stop_done, self.stop_wait = -1, 0.0
+        self.dwell: tuple[int, float, float] | None = None  # (lane, s, seconds left)
+        self.x = self.y = self.yaw = 0.0
+        self.alive = True
+
+
+class _Ped:
+    __slots__ = ("track", "edge", "fwd", "d", "v_des", "v", "lat", "pause", "wait", "forever", "x", "y",
+                 "yaw", "alive")
+
+    def __init__(self, track: Track, rng: np.random.Generator, edge: int, fwd: bool, d: float) -> None:
+        self.track = track
+        self.edge, self.fwd, self.d = edge, fwd, d
+        self.v_des = float(rng.uniform(*PROFILES[track.category].v0))
+        self.v = self.v_des
+        self.lat = float(rng.uniform(-0.9, 0.9))
+        self.pause, self.wait = 0.0, 0.0
+        self.forever = bool(rng.random() < 0.12)
+        self.x = self.y = self.yaw = 0.0
+        self.alive = True
+
+
+@dataclass
+class SceneSim:
+    """Result of :func:`simulate_scene` (local frame)."""
+
+    tracks: list[Track]
+    ego: list[tuple[float, float, float]]  # per sample: x, y, yaw
+    junction: int
+    description: str
+
+
+def _smooth(u: float) -> float:
+    u = min(max(u, 0.0), 1.0)
+    return u * u * (3.0 - 2.0 * u)
+
+
+def _smooth_d(u: float) -> float:
+    u = min(max(u, 0.0), 1.0)
+    return 6.0 * u * (1.0 - u)
+
+
+class _World:
+    def __init__(self, net: Network, rng: np.random.Generator, center: int) -> None:
+        self.net = net
+        self.rng = rng
+        self.lanes: list[Lane] = net.lanes
+        self.cx, self.cy = net.junctions[center].center
+        self.center = center
+        self.t = 0.0
+        self.vehs: list[_Veh] = []
+        self.peds: list[_Ped] = []
+        self.tracks: list[Track] = []
+        self.kerb_sign = 1.0 if net.left_hand else -1.0
+        self.vmax = [self._curve_speed_limit(ln) for ln in self.lanes]
+        self.signal = {}
+        for jn in net.junctions:
+            g = rng.uniform(11.0, 17.0, 2)
+            self.signal[jn.idx] = (float(g[0]), float(g[1]), float(rng.uniform(0.0, 60.0)))
+        self.occ: dict[int, list[_Veh]] = {}
+        self.busy_cross: set[int] = set()
+        self._conflict_cache: dict[tuple, bool] = {}
+        self.entries = self._entries()
+        self.rate = float(rng.uniform(0.02, 0.05))
+        self._pending: dict[int, tuple[int, bool]] = {}
+
+    # -- geometry helpers ---------------------------------------------------------------------
+    def inside(self, x: float, y: float, margin: float = 0.0) -> bool:
+        return abs(x - self.cx) <= REGION_HALF - margin and abs(y - self.cy) <= REGION_HALF - margin
+
+    @staticmethod
+    def _curve_speed_limit(ln: Lane) -> float:
+        k = max((abs(c) for _, c in ln.path.pieces), default=0.0)
+        return math.inf if k == 0.0 else 1.0 / k  # radius; speed = sqrt(a_lat * r)
+
+    def _entries(self) -> list[tuple[int, float]]:
+        """(lane, s) where road lanes enter the region from outside or from a dead end."""
+        out = []
+        for ln in self.lanes:
+            if ln.kind != "lane":
+                continue
+            x0, y0, _ = ln.path.pose(0.0)
+            if self.inside(x0, y0):
+                if ln.from_j < 0:
+                    out.append((ln.idx, 0.0))
+                continue
+            s = 0.0
+            while s < ln.length:
+                x, y, _ = ln.path.pose(s)
+                if self.inside(x, y, 1.0):
+                    out.append((ln.idx, s))
+                    break
+                s += 2.0
+        return out
+
+    def light(self, j: int, arm: int) -> str:
+        g0, g1, off = self.signal[j]
+        cyc = g0 + g1 + 6.0
+        u = (self.t + off) % cyc
+        phases = ((0, g0, "G"), (g0, g0 + 3.0, "A"), (g0 + 3.0, g0 + 3.0 + g1, "G"), (g0 + 3.0 + g1, cyc, "A"))
+        axis = arm % 2
+        for i, (a, b, st) in enumerate(phases):
+            if a <= u < b:
+                return ("green" if st == "G" else "amber") if i // 2 == axis else "red"
+        return "red"
+
+    # -- route planning -----------------------------------------------------------------------
+    def choose_connector(self, lane_idx: int, bike: bool) -> int:
+        ln = self.lanes[lane_idx]
+        opts = [c for sib in (ln.siblings or [lane_idx]) for c in self.lanes[sib].succ]
+        if bike:
+            opts = [c for c in self.lanes[lane_idx].succ] or opts
+        if not opts:
+            return -1
+        weight = {"straight": 0.5, "left": 0.25, "right": 0.25}
+        by_move: dict[str, list[int]] = {}
+        for c in opts:
+            by_move.setdefault(self.lanes[c].maneuver, []).append(c)
+        moves = sorted(by_move)
+        p = np.array([weight[m] for m in moves])
+        mv = moves[int(self.rng.choice(len(moves), p=p / p.sum()))]
+        cands = by_move[mv]
+        own = [c for c in cands if self.lanes[c].pred[0] == lane_idx]
+        pool = own if own and self.rng.random() < 0.7 else cands
+        return pool[int(self.rng.integers(len(pool)))]
+
+    def extend_route(self, v: _Veh) -> None:
+        while len(v.route) < 3:
+            last = v.route[-1] if v.route else v.lane
+            if last < 0:
+                return
+            ln = self.lanes[last]
+            if ln.kind == "lane":
+                v.route.append(self.choose_connector(last, v.bike))
+            else:
+                v.route.append(ln.succ[0] if ln.succ else -1)
+
+    # -- spawning -----------------------------------------------------------------------------
+    def new_track(self, category: str, kind: str) -> Track:
+        tr = Track(category, draw_size(self.rng, category), kind)
+        self.tracks.append(tr)
+        return tr
+
+    def lane_free(self, lane: int, s: float, ahead: float, behind: float) -> bool:
+        for o in self.vehs:
+            if o.alive and (o.lane == lane or o.lc_from == lane) and -behind < o.s - s < ahead:
+                return False
+        return True
+
+    def add_vehicle(self, category: str, lane: int, s: float, ego: bool = False) -> _Veh:
+        tr = Track(category, (1.73, 4.08, 1.56) if ego else draw_size(self.rng, category), "vehicle")
+        if not ego:
+            self.tracks.append(tr)
+        v = _Veh(tr, category, self.rng, lane, s, ego)
+        if v.bike:
+            v.kerb_off = self.kerb_sign * 0.9
+        if not ego and self.rng.random() < (0.6 if category.startswith("vehicle.bus") else 0.04):
+            ln = self.lanes[lane]
+            kerb = ln.siblings[-1] if ln.siblings else lane
+            if ln.length - s > 50.0:
+                v.dwell = (kerb, float(self.rng.uniform(s + 20.0, ln.length - 30.0)), float(self.rng.uniform(5.0, 12.0)))
+        self.vehs.append(v)
+        self.extend_route(v)
+        self.place(v)
+        return v
+
+    def add_ped(self, category: str, edge: int, fwd: bool, d: float) -> _Ped:
+        p = _Ped(self.new_track(category, "pedestrian"), self.rng, edge, fwd, d)
+        self.peds.append(p)
+        self.place_ped(p)
+        return p
+
+    def n_agents(self) -> int:
+        return len(self.tracks)
+
+    # -- kinematics ---------------------------------------------------------------------------
+    def place(self, v: _Veh) -> None:
+        x, y, yaw = self.lanes[v.lane].path.pose(v.s)
+        lat, dyaw = v.kerb_off if self.lanes[v.lane].kind == "lane" else 0.0, 0.0
+        if v.lc_from >= 0:
+            u = v.lc_t / v.lc_dur
+            lat += v.lc_d0 * (1.0 - _smooth(u))
+            dlat = -v.lc_d0 * _smooth_d(u) / v.lc_dur
+            dyaw = math.atan2(dlat, max(v.v, 1.0))
+        v.x, v.y, v.yaw = x - lat * math.sin(yaw), y + lat * math.cos(yaw), yaw + dyaw
+
+    def place_ped(self, p: _Ped) -> None:
+        e = self.net.ped_edges[p.edge]
+        L = e.length
+        dd = p.d if p.fwd else L - p.d
+        dd = min(max(dd, 0.0), L)
+        i = int(np.searchsorted(e.cum, dd, side="right")) - 1
+        i = min(max(i, 0), len(e.cum) - 2)
+        (x0, y0), (x1, y1) = e.pts[i], e.pts[i + 1]
+        seg = max(e.cum[i + 1] - e.cum[i], 1e-9)
+        u = (dd - e.cum[i]) / seg
+        hx, hy = (x1 - x0) / seg, (y1 - y0) / seg
+        if not p.fwd:
+            hx, hy = -hx, -hy
+        lat = p.lat * (1.4 if e.crossing >= 0 else 1.0)
+        p.x = float(x0 + u * (x1 - x0) - lat * hy)
+        p.y = float(y0 + u * (y1 - y0) + lat * hx)
+        if p.v > 0.05 or p.yaw == 0.0:
+            p.yaw = math.atan2(hy, hx)
+
+    def conflict(self, j: int, arm_in: int, kind: str) -> bool:
+        """Is there traffic a vehicle from ``arm_in`` must wait for (``far`` turn or ``stop`` sign)?"""
+        key = (j, arm_in, kind)
+        if key in self._conflict_cache:
+            return self._conflict_cache[key]
+        jn = self.net.junctions[j]
+        arms = [(arm_in + 2) % 4] if kind == "far" else [a for a in jn.incoming if a != arm_in]
+        hit = False
+        for a in arms:
+            for li in jn.incoming.get(a, []):
+                ln = self.lanes[li]
+                for o in self.occ.get(li, ()):
+                    togo = ln.length - o.s
+                    if (togo < 40.0 and o.v > 1.5) or togo < 8.0:
+                        if kind == "far" and o.route and o.route[0] >= 0 and not self.lanes[o.route[0]].maneuver == "straight" \
+                                and not self.lanes[o.route[0]].near_turn:
+                            continue  # opposing far turn: no conflict
+                        hit = True
+                        break
+                if hit:
+                    break
+            if hit:
+                break
+        if not hit:
+            for c in jn.connectors:
+                cl = self.lanes[c]
+                if kind == "far" and cl.arm_from != (arm_in + 2) % 4:
+                    continue
+                if kind == "stop" and cl.arm_from == arm_in:
+                    continue
+                if self.occ.get(c):
+                    hit = True
+                    break
+        self._conflict_cache[key] = hit
+        return hit
+
+    def accel(self, v: _Veh) -> float:
+        lanes = self.lanes
+        cur = lanes[v.lane]
+        v0 = v.v0
+        if cur.kind == "lane_connector":
+            v0 = min(v0, math.sqrt(v.a_lat * self.vmax[v.lane]))
+        gap, vl = math.inf, 0.0
+        a_curve = math.inf
+        base = -v.s
+        elems = [v.lane] + v.route
+        half = v.l / 2
+        for n_e, e in enumerate(elems):
+            if base > LOOKAHEAD:
+                break
+            if e < 0:
+                if v.ego:  # the ego stops at a dead end
+                    g = base - half
+                    if g < gap:
+                        gap, vl = g, 0.0
+                break
+            ln = lanes[e]
+            for o in self.occ.get(e, ()):
+                if o is v:
+                    continue
+                pos = base + o.s
+                if pos > 0.0:
+                    g = pos - half - o.l / 2
+                    if g < gap:
+                        gap, vl = g, o.v
+            if n_e > 0 and ln.kind == "lane_connector" and self.vmax[e] < math.inf:
+                vc = math.sqrt(v.a_lat * self.vmax[e])
+                if v.v > vc:
+                    a_curve = min(a_curve, (vc * vc - v.v * v.v) / (2.0 * max(base, 2.0)))
+            stop_pos = None
+            if ln.kind == "lane":
+                if v.dwell is not None and v.dwell[0] == e and base + v.dwell[1] > 0.0:
+                    stop_pos = base + v.dwell[1]
+                if ln.to_j >= 0 and (stop_pos is None) and n_e + 1 < len(elems):
+                    line = base + ln.stop_s
+                    if line - half > -0.5:
+                        stop_pos = self._control_stop(v, ln, elems[n_e + 1], line, n_e)
+                if ln.cross_end >= 0 and ln.cross_end in self.busy_cross:
+                    p = base + ln.length - CROSS_WIDTH - 0.8
+                    if p - half > 0.0 and (p - half) > v.v * v.v / 12.0:
+                        stop_pos = p if stop_pos is None else min(stop_pos, p)
+                if n_e > 0 and ln.cross_start >= 0 and ln.cross_start in self.busy_cross:
+                    p = base - 0.8
+                    if p - half > 0.0 and (p - half) > v.v * v.v / 12.0:
+                        stop_pos = p if stop_pos is None else min(stop_pos, p)
+            if stop_pos is not None:
+                g = stop_pos - half
+                if g < gap:
+                    gap, vl = max(g, 0.05), 0.0
+            base += ln.length
+        vv = v.v
+        free = 1.0 - (vv / max(v0, 0.1)) ** 4
+        if gap < math.inf:
+            s_star = v.s0 + max(0.0, vv * v.T + vv * (vv - vl) / (2.0 * math.sqrt(v.a_max * v.b)))
+            acc = v.a_max * (free - (s_star / max(gap, 0.1)) ** 2)
+        else:
+            acc = v.a_max * free
+        acc = min(acc, a_curve)
+        return min(max(acc, -7.5), v.a_max)
+
+    def _control_stop(self, v: _Veh, ln: Lane, nxt: int, line: float, n_e: int) -> float | None:
+        """Stop-line position (path distance) if the vehicle must stop there, else None."""
+        if nxt < 0:
+            return None
+        conn = self.lanes[nxt]
+        if ln.control == "signal":
+            st = self.light(ln.to_j, ln.arm_to)
+            if st == "red":
+                return line
+            if st == "amber" and line - v.l / 2 > v.v * v.v / (2.0 * v.b):
+                return line
+            if conn.maneuver != "straight" and not conn.near_turn and self.conflict(ln.to_j, ln.arm_to, "far"):
+                return line
+            return None
+        if ln.control == "stop":
+            if v.stop_done == ln.idx:
+                return None
+            if n_e == 0 and line - v.l / 2 < 2.0 and v.v < 0.4:
+                v.stop_wait += DT
+                if v.stop_wait >= 1.0 and not self.conflict(ln.to_j, ln.arm_to, "stop"):
+                    v.stop_done = ln.idx
+                    return None
+            return line
+        if ln.control == "priority":
+            if conn.maneuver != "straight" and not conn.near_turn and self.conflict(ln.to_j, ln.arm_to, "far"):
+                return line
+        return None
+
+    def try_lane_change(self, v: _Veh) -> None:
+        ln = self.lanes[v.lane]
+        if ln.kind != "lane" or v.lc_from >= 0 or v.bike or len(ln.siblings) < 2:
+            return
+        if v.s < 3.0 or ln.length - v.s < 30.0:
+            return
+        target_conn = v.route[0] if v.route else -1
+        want = -1
+        if target_conn >= 0 and self.lanes[target_conn].pred[0] != v.lane:
+            goal_k = self.lanes[self.lanes[target_conn].pred[0]].k
+            want = ln.siblings[ln.k + (1 if goal_k > ln.k else -1)]
+        elif self.rng.random() < 0.08 * DT * 4:
+            # discretionary: pass a slow leader if the neighbouring lane serves the same move
+            lead = min((o for o in self.occ.get(v.lane, ()) if o is not v and 0.0 < o.s - v.s < 35.0),
+                       key=lambda o: o.s, default=None)
+            if lead is not None and lead.v < 0.7 * v.v0 and target_conn >= 0:
+                mv, arm = self.lanes[target_conn].maneuver, self.lanes[target_conn].arm_to
+                for dk in (-1, 1):
+                    k2 = ln.k + dk
+                    if 0 <= k2 < len(ln.siblings):
+                        alt = [c for c in self.lanes[ln.siblings[k2]].succ
+                               if self.lanes[c].maneuver == mv and self.lanes[c].arm_to == arm]
+                        if alt:
+                            want = ln.siblings[k2]
+                            v.route = [alt[0]]
+                            self.extend_route(v)
+                            break
+        if want < 0:
+            return
+        dur = float(self.rng.uniform(3.0, 4.5))
+        if ln.length - v.s < v.v * dur + 12.0:
+            if target_conn >= 0 and self.lanes[target_conn].pred[0] != v.lane and ln.length - v.s < 30.0:
+                v.route = [c for c in ln.succ[:1]]  # too late: take a move from this lane
+                self.extend_route(v)
+            return
+        for o in self.occ.get(want, ()):
+            ds = o.s - v.s
+            if -(10.0 + 2.0 * max(0.0, o.v - v.v)) < ds < 8.0 + (v.l + o.l) / 2:
+                return
+        x0, y0, yaw = self.lanes[want].path.pose(v.s)
+        d0 = -(v.x - x0) * math.sin(yaw) + (v.y - y0) * math.cos(yaw)  # old lane's offset, target left-normal
+        v.lc_from, v.lc_t, v.lc_dur, v.lc_d0 = v.lane, 0.0, dur, d0 - v.kerb_off
+        v.lane = want
+
+    def step_vehicles(self) -> None:
+        self.occ = {}
+        for v in self.vehs:
+            if v.alive:
+                self.occ.setdefault(v.lane, []).append(v)
+                if v.lc_from >= 0:
+                    self.occ.setdefault(v.lc_from, []).append(v)
+        self._conflict_cache = {}
+        accs = [self.accel(v) if v.alive else 0.0 for v in self.vehs]
+        for v, a in zip(self.vehs, accs):
+            if not v.alive:
+                continue
+            nv = max(0.0, v.v + a * DT)
+            v.s += 0.5 * (v.v + nv) * DT
+            v.v = nv
+            if v.dwell is not None and v.dwell[0] == v.lane and v.v < 0.3 and abs(v.s - v.dwell[1]) < 4.0 + v.l / 2:
+                left = v.dwell[2] - DT
+                v.dwell = None if left <= 0 else (v.dwell[0], v.dwell[1], left)
+            if v.lc_from >= 0:
+                v.lc_t += DT
+                if v.lc_t >= v.lc_dur:
+                    v.lc_from = -1
+            while v.s > self.lanes[v.lane].length:
+                nxt = v.route[0] if v.route else -1
+                if nxt < 0 or (self.lanes[nxt].kind == "lane_connector" and self.lanes[nxt].pred[0] != v.lane):
+                    if nxt >= 0 and self.lanes[v.lane].succ:  # missed its lane: take this lane's move
+                        v.route = [self.lanes[v.lane].succ[0]]
+                        continue
+                    if v.ego:
+                        v.s, v.v = self.lanes[v.lane].length, 0.0
+                        break
+                    v.alive = False
+                    break
+                v.s -= self.lanes[v.lane].length
+                v.lane = v.route.pop(0)
+                v.lc_from = -1
+                v.stop_wait = 0.0
+                self.extend_route(v)
+            if not v.alive:
+                continue
+            self.place(v)
+            if not v.ego and not self.inside(v.x, v.y):
+                v.alive = False
+            elif not v.ego:
+                self.try_lane_change(v)
+
+    def step_peds(self) -> None:
+        busy = set()
+        edges = self.net.ped_edges
+        for p in self.peds:
+            if not p.alive:
+                continue
+            e = edges[p.edge]
+            if p.forever or p.pause > 0.0 or p.wait > 0.0:
+                p.v = 0.0
+                if p.pause > 0.0:
+                    p.pause -= DT
+                if p.wait > 0.0:
+                    p.wait -= DT
+                    nxt = self._next_edge(p, peek=True)
+                    if nxt is not None and (p.wait <= 0.0 or not self._must_wait(nxt)):
+                        p.wait = 0.0
+                        self._enter(p, nxt)
+                if e.crossing >= 0 and not p.forever:
+                    busy.add(e.crossing)
+                self.place_ped(p)
+                continue
+            p.v = p.v_des
+            p.d += p.v * DT
+            if self.rng.random() < 0.015 * DT and e.crossing < 0:
+                p.pause = float(self.rng.uniform(2.0, 6.0))
+            if p.d >= e.length:
+                p.d = e.length
+                nxt = self._next_edge(p, peek=False)
+                if nxt is None:
+                    p.alive = False
+                    continue
+                if edges[nxt[0]].crossing >= 0 and self._must_wait(nxt):
+                    p.wait = 10.0
+                    p.v = 0.0
+                    self._pending[id(p)] = nxt
+                else:
+                    self._enter(p, nxt)
+            e = edges[p.edge]
+            if e.crossing >= 0:
+                busy.add(e.crossing)
+            self.place_ped(p)
+            if not self.inside(p.x, p.y):
+                p.alive = False
+        self.busy_cross = busy
+
+    def _next_edge(self, p: _Ped, peek: bool) -> tuple[int, bool] | None:
+        if peek:
+            return self._pending.get(id(p))
+        e = self.net.ped_edges[p.edge]
+        node = e.b if p.fwd else e.a
+        opts = [i for i in self.net.ped_adj[node] if i != p.edge]
+        if not opts:
+            return (p.edge, not p.fwd)  # dead end: turn round
+        # prefer crossings a bit so that crosswalks see traffic
+        w = np.array([1.6 if self.net.ped_edges[i].crossing >= 0 else 1.0 for i in opts])
+        i = opts[int(self.rng.choice(len(opts), p=w / w.sum()))]
+        return (i, self.net.ped_edges[i].a == node)
+
+    def _enter(self, p: _Ped, nxt: tuple[int, bool]) -> None:
+        self._pending.pop(id(p), None)
+        p.edge, p.fwd = nxt
+        p.d = 0.0
+
+    def _must_wait(self, nxt: tuple[int, bool]) -> bool:
+        e = self.net.ped_edges[nxt[0]]
+        if e.crossing < 0:
+            return False
+        cr = self.net.crossings[e.crossing]
+        jn = self.net.junctions[cr.junction]
+        if jn.control == "signal" and self.light(jn.idx, (cr.arm + 1) % 4) != "green":
+            return True  # walk on the cross axis' green only
+        for li in cr.lanes_in:
+            ln = self.lanes[li]
+            for o in self.occ.get(li, ()):
+                if o.v > 1.5 and ln.length - o.s < 30.0:
+                    return True
+        for c in jn.connectors:
+            if self.lanes[c].succ[0] in cr.lanes_out and any(o.v > 1.0 for o in self.occ.get(c, ())):
+                return True
+        return False
+
+    def record(self, k: int) -> None:
+        for v in self.vehs:
+            if v.alive and not v.ego and self.inside(v.x, v.y):
+                v.track.rows.append((k, v.x, v.y, v.yaw, v.v))
+        for p in self.peds:
+            if p.alive:
+                p.track.rows.append((k, p.x, p.y, p.yaw, p.v))
+
+
+def simulate_scene(net: Network, rng: np.random.Generator, n_samples: int) -> SceneSim:
+    """Simulate one scene of ``n_samples`` samples (0.5 s apart) on ``net``; local frame."""
+    center = int(rng.integers(len(net.junctions)))
+    w = _World(net, rng, center)
+    lanes = net.lanes
+    road_lanes = [ln for ln in lanes if ln.kind == "lane"]
+
+    # Ego: on a lane toward the scene's junction, 30-70 m before it.
+    incoming = [li for ls in net.junctions[center].incoming.values() for li in ls]
+    ego_lane = incoming[int(rng.integers(len(incoming)))]
+    ego_s = max(0.0, lanes[ego_lane].length - float(rng.uniform(30.0, 70.0)))
+    ego = w.add_vehicle("vehicle.car", ego_lane, ego_s, ego=True)
+
+    # Initial traffic on the region's lanes (plus one of every must-have class).
+    n_init = int(rng.integers(12, 22))
+    cats = list(ROAD_MUST) + [draw_category(rng, ROAD_MIX) for _ in range(n_init - len(ROAD_MUST))]
+    inside_lanes = [ln for ln in road_lanes if w.inside(*ln.path.pose(ln.length / 2)[:2], 10.0)]
+    for cat in cats:
+        for _ in range(20):
+            ln = inside_lanes[int(rng.integers(len(inside_lanes)))]
+            if cat == "vehicle.bicycle" and ln.siblings:
+                ln = lanes[ln.siblings[-1]]
+            s = float(rng.uniform(0.0, ln.length))
+            x, y, _ = ln.path.pose(s)
+            if w.inside(x, y, 5.0) and w.lane_free(ln.idx, s, 14.0, 14.0):
+                w.add_vehicle(cat, ln.idx, s)
+                break
+
+    # Pedestrians on the walkway graph.
+    walk_edges = [e for e in net.ped_edges if e.crossing < 0
+                  and w.inside(*e.pts[len(e.pts) // 2], 5.0)]
+    for _ in range(int(rng.integers(6, 14))):
+        e = walk_edges[int(rng.integers(len(walk_edges)))]
+        w.add_ped(draw_category(rng, PED_MIX), e.idx, bool(rng.random() < 0.5), float(rng.uniform(0, e.length)))
+
+    _place_static(w, rng)
+
+    n_warm = int(round(WARMUP / DT))
+    per_sample = int(round(SAMPLE_DT / DT))
+    ego_poses: list[tuple[float, float, float]] = []
+    for step in range(n_warm + per_sample * (n_samples - 1) + 1):
+        w.t = step * DT
+        if step >= n_warm and (step - n_warm) % per_sample == 0:
+            k = (step - n_warm) // per_sample
+            w.record(k)
+            ego_poses.append((ego.x, ego.y, ego.yaw))
+            if k == n_samples - 1:
+                break
+        w.step_peds()
+        w.step_vehicles()
+        if w.n_agents() < MAX_AGENTS:
+            for lane, s in w.entries:
+                if rng.random() < w.rate * DT and w.lane_free(lane, s, 25.0, 12.0):
+                    cat = draw_category(rng, ROAD_MIX)
+                    if cat == "vehicle.bicycle" and lanes[lane].siblings and lanes[lane].siblings[-1] != lane:
+                        continue
+                    w.add_vehicle(cat, lane, s)
+            if rng.random() < 0.04 * DT and walk_edges:
+                e = walk_edges[int(rng.integers(len(walk_edges)))]
+                w.add_ped(draw_category(rng, PED_MIX), e.idx, bool(rng.random() < 0.5), 0.0)
+    tracks = [t for t in w.tracks if t.rows]
+    jn = net.junctions[center]
+    desc = (f"Synthetic {'4-way signalised' if jn.control == 'signal' else 'T'} junction, "
+            f"{len(tracks)} agents, day, ego drives through")
+    return SceneSim(tracks, ego_poses, center, desc)
+
+
+def _place_static(w: _World, rng: np.random.Generator) -> None:
+    """Parked vehicles in carparks inside the region, barriers and cones by the kerb."""
+    net = w.net
+    parks = [[(x, y, yaw) for x, y, yaw in sl if w.inside(x, y, 2.0)] for sl in net.carpark_slots]
+    budget = int(rng.integers(3, 11))
+    for slots in parks:
+        for x, y, yaw in slots:
+            if budget <= 0:
+                break
+            if rng.random() < 0.55:
+                cat = "vehicle.car" if rng.random() < 0.9 else "vehicle.truck"
+                tr = w.new_track(cat, "parked")
+                yaw2 = yaw if rng.random() < 0.5 else yaw + math.pi
+                tr.rows = [(-1, x, y, math.atan2(math.sin(yaw2), math.cos(yaw2)), 0.0)]
+                budget -= 1
+    roads = [rd for rd in net.roads if w.inside(*rd.at((rd.s_a + rd.s_b) / 2, 0.0), 20.0)]
+    for cat, count, gap, lat_in in (("movable_object.barrier", int(rng.integers(2, 6)), 2.7, 1.2),
+                                    ("movable_object.trafficcone", int(rng.integers(3, 7)), 1.5, -0.4)):
+        rd = roads[int(rng.integers(len(roads)))]
+        sgn = 1 if rng.random() < 0.5 else -1
+        s0 = float(rng.uniform(rd.s_a + 8.0, max(rd.s_a + 9.0, rd.s_b - 8.0 - count * gap)))
+        for i in range(count):
+            x, y = rd.at(s0 + i * gap, sgn * (rd.hw + lat_in))
+            tr = w.new_track(cat, "static")
+            yaw = math.atan2(DIRS[rd.d][1], DIRS[rd.d][0]) + (math.pi / 2 if cat.endswith("barrier") else 0.0)
+            tr.rows = [(-1, x, y, math.atan2(math.sin(yaw), math.cos(yaw)), 0.0)]
+    if rng.random() < 0.5 and roads:
+        rd = roads[int(rng.integers(len(roads)))]
+        x, y = rd.at(float(rng.uniform(rd.s_a + 5.0, rd.s_b - 5.0)), (rd.hw + WALK_WIDTH / 2) * (1 if rng.random() < 0.5 else -1))
+        cat = "static_object.bicycle_rack" if rng.random() < 0.5 else "movable_object.pushable_pullable"
+        tr = w.new_track(cat, "static")
+        tr.rows = [(-1, x, y, math.atan2(DIRS[rd.d][1], DIRS[rd.d][0]), 0.0)]
