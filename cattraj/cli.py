@@ -95,6 +95,39 @@ def compare_cmd(
     raise typer.Exit(run_compare(new, baseline, tolerance, metric, per_class))
 
 
+@app.command("replay")
+def replay_cmd(
+    log: Path = typer.Argument(..., help="A cattraj .mcap log."),
+    model: str = typer.Option("cv", "--model", help="cv, oracle, or a checkpoint PATH.pt."),
+    rerun: bool = typer.Option(False, "--rerun", help="Spawn a Rerun viewer (needs a display)."),
+    connect: Optional[str] = typer.Option(None, "--connect",
+                                          help="Stream to a running viewer: rerun+http://HOST:PORT/proxy."),
+    save: Optional[Path] = typer.Option(None, "--save", help="Write the recording to OUT.rrd."),
+    rate: float = typer.Option(1.0, "--rate", help="Pace: 1 = recorded speed, 2 = twice as fast, "
+                               "0 = as fast as possible."),
+    device: str = typer.Option("auto", "--device", help="auto, cpu or cuda."),
+    targets: str = typer.Option("moving", "--targets", help="split, moving or all."),
+    split: Optional[str] = typer.Option(None, "--split",
+                                        help="Split for --targets split (default: the scene's first)."),
+    start: Optional[float] = typer.Option(None, "--start", help="First second to replay (from the log start)."),
+    end: Optional[float] = typer.Option(None, "--end", help="Last second to replay (from the log start)."),
+    memory_limit: str = typer.Option("2GB", "--memory-limit", help="Memory limit of the spawned viewer."),
+    bind: str = typer.Option("127.0.0.1", "--bind", help="Address the spawned viewer listens on."),
+    port: int = typer.Option(9876, "--port", help="Port the spawned viewer listens on."),
+    jsonl: Optional[Path] = typer.Option(None, "--jsonl", help="Write one JSON line per sample here."),
+    metrics_out: Optional[Path] = typer.Option(None, "--metrics-out",
+                                               help="Write metrics.json and per-sample records here."),
+    batch_size: int = typer.Option(0, "--batch-size", help="Most targets per forward pass (0 = all)."),
+    run_name: str = typer.Option("replay", "--run-name", help="Run name (part of the recording id)."),
+) -> None:
+    """Replay a log through a model at its recorded rate, into Rerun and/or metrics files."""
+    from replay.cli import run_replay
+
+    run_replay(log=log, model=model, rerun=rerun, connect=connect, save=save, rate=rate, device=device,
+               targets=targets, split=split, start=start, end=end, memory_limit=memory_limit, bind=bind,
+               port=port, jsonl=jsonl, metrics_out=metrics_out, batch_size=batch_size, run_name=run_name)
+
+
 def main() -> None:
     """Console-script entry point."""
     try:

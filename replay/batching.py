@@ -1,0 +1,130 @@
+"""Batching: the inputs of every target of a sample, collated, run through the predictor on its device.
+
+Inputs come from the log so far (:mod:`replay.frames`); the only exception is a predictor that is
+*defined* by the ground truth (the physics oracle picks the physics model closest to the true
+future), which gets the true future from the full log in ``Batch.future``, as ``cattraj eval``
+gives it. Every other predictor sees a batch whose future is empty (all masked).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+
+import numpy as np
+import torch
+
+from cattraj.batch import Batch, PredictionOutput, local_to_global
+from cattraj.errors import CattrajError
+from cattraj.samples import Sample, SampleBuilder, SampleConfig
+from cattraj.scene import Scene
+
+
+def predictor_uses_future(predictor: object) -> bool:
+    """True for predictors that read ``Batch.future`` by definition (the physics oracle)."""
+    flag = getattr(predictor, "uses_future", None)
+    if flag is not None:
+        return bool(flag)
+    return getattr(predictor, "name", "") == "oracle"
+
+
+def predictor_sample_config(predictor: object) -> SampleConfig:
+    """The sample config a predictor was trained with (its own attribute), else the default."""
+    cfg = getattr(predictor, "sample_config", None)
+    return cfg if isinstance(cfg, SampleConfig) else SampleConfig()
+
+
+class InputAssembler:
+    """Builds the :class:`~cattraj.samples.Sample` of each target from the log so far.
+
+    Args:
+        config: the predictor's sample config (neighbours, radius, raster spec).
+    """
+
+    def __init__(self, config: SampleConfig) -> None:
+        self.builder = SampleBuilder(config)
+        self.truth = SampleBuilder(replace(config, raster_spec=None))
+
+    @property
+    def renders_raster(self) -> bool:
+        return self.builder.config.raster_spec is not None
+
+    def rasters(self, past: Scene, anns: Sequence[int]) -> list[np.ndarray | None]:
+        """The ``(3, R, R)`` uint8 raster of each target (None each when the config has no raster)."""
+        if not self.renders_raster:
+            return [None] * len(anns)
+        return [self.builder.render_raster(past, int(a)) for a in anns]
+
+    def samples(self, past: Scene, anns: Sequence[int], rasters: Sequence[np.ndarray | None]) -> list[Sample]:
+        """One sample per target annotation of ``past`` (target frame; futures empty or partial)."""
+        return [self.builder.build(past, int(a), raster=r) for a, r in zip(anns, rasters)]
+
+    def true_future(self, full: Scene, anns: Sequence[int]) -> tuple[torch.Tensor, torch.Tensor]:
+        """``(B, T, 2)`` float32 true futures (target frame) and ``(B, T)`` masks, from the full log."""
+        built = [self.truth.build(full, int(a)) for a in anns]
+        fut = torch.from_numpy(np.stack([s.future for s in built]).astype(np.float32))
+        mask = torch.from_numpy(np.stack([s.future_mask for s in built]))
+        return fut, mask
+
+
+@dataclass
+class ModelResult:
+    """The predictor's answer for B targets, on the CPU, in both frames.
+
+    Attributes:
+        trajectories_local: ``(B, K, T, 2)`` float64 target frame (as the predictor returned it).
+        trajectories: ``(B, K, T, 2)`` float64 global frame.
+        probabilities: ``(B, K)`` float64.
+        attention_distance / attention_area: ``(B, N)`` float64 or None.
+    """
+
+    trajectories_local: np.ndarray
+    trajectories: np.ndarray
+    probabilities: np.ndarray
+    attention_distance: np.ndarray | None
+    attention_area: np.ndarray | None
+
+
+def _np(t: torch.Tensor | None) -> np.ndarray | None:
+    return None if t is None else t.detach().to("cpu", torch.float64).numpy()
+
+
+def run_model(predictor: object, batch: Batch, device: torch.device, max_batch: int = 0) -> ModelResult:
+    """Run ``predictor`` on ``batch`` (moved to ``device``) in chunks of ``max_batch`` (0 = one chunk).
+
+    On CUDA the call synchronises before returning, so the caller's timing covers the forward pass.
+    """
+    n = len(batch)
+    step = n if max_batch <= 0 else max_batch
+    outs: list[PredictionOutput] = []
+    with torch.inference_mode():
+        for lo in range(0, n, step):
+            part = batch if step >= n else _slice(batch, lo, lo + step)
+            out = predictor.predict(part.to(device, non_blocking=True))
+            if not isinstance(out, PredictionOutput):
+                raise CattrajError(f"predictor {getattr(predictor, 'name', predictor)!r} returned "
+                                   f"{type(out).__name__}, not a PredictionOutput")
+            outs.append(out)
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+    local = np.concatenate([_np(o.trajectories) for o in outs])
+    probs = np.concatenate([_np(o.probabilities) for o in outs])
+    if local.ndim != 4 or local.shape[0] != n or local.shape[-1] != 2 or probs.shape != local.shape[:2]:
+        raise CattrajError(f"predictor returned trajectories {local.shape} and probabilities {probs.shape}; "
+                           f"expected (B={n}, K, T, 2) and (B, K)")
+    att_d = [_np(o.attention_distance) for o in outs]
+    att_a = [_np(o.attention_area) for o in outs]
+    return ModelResult(
+        trajectories_local=local,
+        trajectories=local_to_global(local, batch.origin, batch.yaw),
+        probabilities=probs,
+        attention_distance=None if any(a is None for a in att_d) else np.concatenate(att_d),
+        attention_area=None if any(a is None for a in att_a) else np.concatenate(att_a),
+    )
+
+
+def _slice(batch: Batch, lo: int, hi: int) -> Batch:
+    tensors = {name: getattr(batch, name)[lo:hi] for name in Batch.TENSOR_FIELDS}
+    return replace(batch, **tensors, instance_tokens=batch.instance_tokens[lo:hi],
+                   sample_tokens=batch.sample_tokens[lo:hi], origin=batch.origin[lo:hi],
+                   yaw=batch.yaw[lo:hi], class_names=batch.class_names[lo:hi])

@@ -1,0 +1,98 @@
+"""``cattraj replay``: wires the command's options to the engine, the predictor and the sinks.
+
+rerun is imported only when a Rerun sink is asked for (``--rerun``, ``--connect``, ``--save``).
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import torch
+
+from cattraj.errors import CattrajError
+from replay.engine import ReplayEngine, ReplayOptions, ReplayResult
+from replay.sinks.base import Sink
+
+
+def resolve_device(spec: str) -> torch.device:
+    """``auto`` -> cuda when available, else cpu; ``cuda`` without a GPU is an error."""
+    if spec == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if spec == "cpu":
+        return torch.device("cpu")
+    if spec == "cuda" or spec.startswith("cuda:"):
+        if not torch.cuda.is_available():
+            raise CattrajError(f"--device {spec}: no CUDA GPU is available here (use --device cpu or auto)")
+        dev = torch.device(spec)
+        if dev.index is not None and dev.index >= torch.cuda.device_count():
+            raise CattrajError(f"--device {spec}: only {torch.cuda.device_count()} GPU(s) here")
+        return dev
+    raise CattrajError(f"--device {spec!r}: expected auto, cpu or cuda")
+
+
+def model_name_of(spec: str) -> str:
+    """The model's name in outputs: the registered name, or a checkpoint's file stem."""
+    return Path(spec).stem if spec.endswith(".pt") else spec
+
+
+def load_model(spec: str, device: torch.device) -> object:
+    """The predictor for ``--model`` (a missing checkpoint is a clear error)."""
+    from cattraj.predictors.base import load_predictor
+
+    if spec.endswith(".pt") and not Path(spec).is_file():
+        raise CattrajError(f"--model {spec}: checkpoint file not found")
+    return load_predictor(spec, device)
+
+
+def build_sinks(*, rerun: bool, connect: str | None, save: Path | None, memory_limit: str,
+                bind: str, port: int, jsonl: Path | None, metrics_out: Path | None) -> list[Sink]:
+    """The sinks the options ask for (the Rerun sink imports rerun; the others do not)."""
+    sinks: list[Sink] = []
+    if rerun or connect is not None or save is not None:
+        try:
+            from replay.sinks.rerun_sink import RerunSink  # the only path that imports rerun
+            from viz.recorder import RerunOptions
+        except ImportError as err:
+            raise CattrajError(f"--rerun/--connect/--save need rerun-sdk, which cannot be imported "
+                               f"({err}); replay without them, e.g. with --jsonl or --metrics-out") from None
+
+        sinks.append(RerunSink(RerunOptions(save=save, spawn=rerun, connect=connect,
+                                            memory_limit=memory_limit, bind=bind, port=port)))
+    if jsonl is not None:
+        from replay.sinks.jsonl_sink import JsonlSink
+
+        sinks.append(JsonlSink(jsonl))
+    if metrics_out is not None:
+        from replay.sinks.metrics_sink import MetricsSink
+
+        sinks.append(MetricsSink(metrics_out))
+    return sinks
+
+
+def run_replay(*, log: Path, model: str = "cv", rerun: bool = False, connect: str | None = None,
+               save: Path | None = None, rate: float = 1.0, device: str = "auto", targets: str = "moving",
+               split: str | None = None, start: float | None = None, end: float | None = None,
+               memory_limit: str = "2GB", bind: str = "127.0.0.1", port: int = 9876,
+               jsonl: Path | None = None, metrics_out: Path | None = None, batch_size: int = 0,
+               run_name: str = "replay", quiet: bool = False) -> ReplayResult:
+    """Replay ``log`` through ``model`` into the requested sinks; print the summary to stderr."""
+    log = Path(log)
+    if not log.is_file():
+        raise CattrajError(f"{log}: no such log file")
+    if rerun and connect is not None:
+        raise CattrajError("--rerun and --connect are exclusive (spawn a viewer, or stream to one)")
+    dev = resolve_device(device)
+    predictor = load_model(model, dev)
+    sinks = build_sinks(rerun=rerun, connect=connect, save=save, memory_limit=memory_limit, bind=bind,
+                        port=port, jsonl=jsonl, metrics_out=metrics_out)
+    options = ReplayOptions(rate=rate, target_mode=targets, split=split, start_s=start, end_s=end,
+                            max_batch=batch_size, run_name=run_name, model_name=model_name_of(model))
+    result = ReplayEngine(log, predictor, dev, sinks, options).run()
+    if not quiet:
+        print(result.summary.format(), file=sys.stderr)
+        if result.summary.late_samples:
+            print(f"warning: the model did not keep up with --rate {rate:g}: "
+                  f"{result.summary.late_samples} samples late, max lag {result.summary.max_lag_ms:.0f} ms",
+                  file=sys.stderr)
+    return result

@@ -1,0 +1,299 @@
+"""The replay engine: streams a log in time order through a predictor, paced by the log's clock.
+
+Per sample ``t`` (stages timed by :class:`replay.timing.StageTimer`):
+
+1. **decode**: the next sample is read from the log (``iter_samples``) and added to the log so far;
+2. the clock waits until ``t`` is due (``--rate``), measuring lag when the replay is behind;
+3. **assemble / raster**: the targets of ``t`` and their inputs, built from the log so far only;
+4. **model**: one batch through the predictor on its device;
+5. **score**: ground truth from the full log for the targets with a full future, devkit metrics;
+6. **logging**: the sample's frame goes to every sink.
+
+The full log is read once up front, for the ground truth and the scored-target set only
+(:mod:`replay.targeting`, :mod:`replay.scoring`): no model input is built from it.
+"""
+
+from __future__ import annotations
+
+import time
+import sys
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from cattraj.errors import CattrajError
+from cattraj.logformat import LogHeader, iter_samples, read_header, read_scene
+from cattraj.metrics.aggregate import SampleMetrics, aggregate
+from cattraj.samples import SampleBuilder
+from cattraj.scene import Scene
+from replay.batching import InputAssembler, ModelResult, predictor_sample_config, predictor_uses_future, run_model
+from replay.clock import ReplayClock
+from replay.frames import LogSoFar, agents_frame, check_prefix
+from replay.scoring import Scorer, concat_metrics
+from replay.sinks.base import RunInfo, Sink
+from replay.targeting import TargetPlan
+from replay.timing import ReplaySummary, StageTimer, latency_table
+from viz.records import SampleFrame, TargetFrame
+
+#: A falling-behind replay warns again each time its lag grows by this much (ms).
+LAG_WARN_STEP_MS: float = 1000.0
+
+
+def _stderr(text: str) -> None:
+    print(text, file=sys.stderr, flush=True)
+
+
+@dataclass
+class ReplayOptions:
+    """How to replay.
+
+    Attributes:
+        rate: pace relative to the recorded time (1 = real time, 0 = as fast as possible).
+        target_mode / split: see :mod:`replay.targeting`.
+        start_s / end_s: replay only samples whose time since the log's first sample lies in
+            ``[start_s, end_s]`` (earlier samples are still read: they are the history).
+        max_batch: most targets per forward pass (0 = all targets of a sample at once).
+        run_name: part of the recording id.
+        model_name: how the model is named in outputs (default: the predictor's ``name``).
+    """
+
+    rate: float = 1.0
+    target_mode: str = "moving"
+    split: str | None = None
+    start_s: float | None = None
+    end_s: float | None = None
+    max_batch: int = 0
+    run_name: str = "replay"
+    model_name: str | None = None
+
+
+@dataclass
+class ReplayResult:
+    """What a replay produced (besides its sinks' outputs)."""
+
+    summary: ReplaySummary
+    records: SampleMetrics | None
+    frames: list[SampleFrame] = field(default_factory=list)
+
+
+class ReplayEngine:
+    """Replays one log through one predictor into sinks.
+
+    Args:
+        log_path: a cattraj ``.mcap`` log.
+        predictor: a :class:`cattraj.predictors.base.Predictor` (already on ``device``).
+        device: where batches go.
+        sinks: outputs (:class:`replay.sinks.base.Sink`).
+        options: :class:`ReplayOptions`.
+        keep_frames: keep every :class:`SampleFrame` in the result (tests; costs memory).
+        warn: where live warnings go (stderr by default; None silences them). A replay that falls
+            behind its clock says so when it first happens and again each time the lag grows by
+            :data:`LAG_WARN_STEP_MS`.
+    """
+
+    def __init__(self, log_path: Path, predictor: object, device: torch.device,
+                 sinks: Sequence[Sink] = (), options: ReplayOptions | None = None,
+                 keep_frames: bool = False, warn: Callable[[str], None] | None = _stderr) -> None:
+        self.log_path = Path(log_path)
+        self.predictor = predictor
+        self.device = torch.device(device)
+        self.sinks = list(sinks)
+        self.options = options or ReplayOptions()
+        self.keep_frames = keep_frames
+        self.warn = warn
+        if not self.options.rate >= 0:
+            raise CattrajError(f"--rate must be >= 0 (0 = as fast as possible), got {self.options.rate}")
+        if self.options.max_batch < 0:
+            raise CattrajError(f"--batch-size must be >= 0, got {self.options.max_batch}")
+
+    # ------------------------------------------------------------------------------------------
+    def run(self) -> ReplayResult:
+        """Replay the log; every sink is closed (``ok`` False on failure, leaving no output)."""
+        header = read_header(self.log_path)
+        full = read_scene(self.log_path)
+        opts = self.options
+        plan = TargetPlan(full, opts.target_mode, opts.split)
+        first, last = self._sample_range(full)
+        run = RunInfo(
+            log_path=self.log_path, scene_name=full.name,
+            model_name=opts.model_name or str(getattr(self.predictor, "name", "model")),
+            run_name=opts.run_name, device=str(self.device), target_mode=opts.target_mode,
+            split=plan.split, rate=opts.rate, target_instances=tuple(plan.all_instances(full)),
+            properties=self._properties(header, plan),
+        )
+        opened: list[Sink] = []
+        ok = False
+        summary: ReplaySummary | None = None
+        try:
+            for sink in self.sinks:
+                sink.open(run, header)
+                opened.append(sink)
+            result = self._loop(header, full, plan, first, last)
+            summary = result.summary
+            ok = True
+        finally:
+            errors = []
+            for sink in opened:
+                try:
+                    sink.close(summary, ok)
+                except Exception as ex:  # close every sink; report the first failure after
+                    errors.append(ex)
+            if ok and errors:
+                raise errors[0]
+        return result
+
+    # ------------------------------------------------------------------------------------------
+    def _warn(self, text: str) -> None:
+        if self.warn is not None:
+            self.warn(text)
+
+    def _sample_range(self, full: Scene) -> tuple[int, int]:
+        opts = self.options
+        rel = (np.asarray(full.timestamps_us, np.int64) - int(full.timestamps_us[0])) / 1e6
+        lo = -np.inf if opts.start_s is None else opts.start_s
+        hi = np.inf if opts.end_s is None else opts.end_s
+        if lo > hi:
+            raise CattrajError(f"--start {opts.start_s} is after --end {opts.end_s}")
+        idx = np.flatnonzero((rel >= lo - 1e-9) & (rel <= hi + 1e-9))
+        if idx.size == 0:
+            raise CattrajError(f"{self.log_path}: no sample between --start {opts.start_s} and --end "
+                               f"{opts.end_s} s (the log spans 0 to {rel[-1]:.2f} s)")
+        return int(idx[0]), int(idx[-1])
+
+    def _properties(self, header: LogHeader, plan: TargetPlan) -> dict[str, str]:
+        import cattraj
+
+        return {"log": self.log_path.name, "log_format": header.format_version, "scene": header.name,
+                "cattraj": cattraj.__version__, "torch": torch.__version__,
+                "targets": plan.mode, "split": plan.split or "", "rate": f"{self.options.rate:g}"}
+
+    def _loop(self, header: LogHeader, full: Scene, plan: TargetPlan, first: int, last: int) -> ReplayResult:
+        opts = self.options
+        clock = ReplayClock(opts.rate)
+        timer = StageTimer()
+        scorer = Scorer(full)
+        assembler = InputAssembler(predictor_sample_config(self.predictor))
+        uses_future = predictor_uses_future(self.predictor)
+        so_far = LogSoFar(header)
+        frames: list[SampleFrame] = []
+        parts: list[SampleMetrics] = []
+        n_samples = n_targets = n_scored = 0
+        t_start = t_end = None
+        stream = iter_samples(self.log_path)
+        warned_lag_ms = -LAG_WARN_STEP_MS
+        while True:
+            t_dec = time.perf_counter()
+            rec = next(stream, None)
+            if rec is None or rec.index > last:
+                break
+            so_far.append(rec)
+            past = so_far.scene()
+            check_prefix(past, full)
+            dec_ms = (time.perf_counter() - t_dec) * 1e3
+            s = rec.index
+            if s < first:
+                continue  # history only
+            lag_ms, late = clock.wait(rec.timestamp_us)
+            if late and lag_ms >= warned_lag_ms + LAG_WARN_STEP_MS:
+                warned_lag_ms = lag_ms
+                self._warn(f"warning: sample {s} started {lag_ms:.0f} ms behind the --rate "
+                           f"{opts.rate:g} clock ({clock.stats.late} samples late so far): the model "
+                           "does not keep up")
+            if t_start is None:
+                t_start = time.perf_counter()
+            timer.add("decode", dec_ms)
+            frame, records = self._sample(past, full, plan, scorer, assembler, uses_future, s, timer)
+            frame.lag_ms, frame.late = lag_ms, late
+            frame.timings_ms = dict(timer.current)
+            with timer.stage("logging"):
+                for sink in self.sinks:
+                    sink.write(frame, records)
+            frame.timings_ms = timer.end_sample()
+            t_end = time.perf_counter()
+            n_samples += 1
+            n_targets += len(frame.targets)
+            if records is not None:
+                n_scored += len(records)
+                parts.append(records)
+            if self.keep_frames:
+                frames.append(frame)
+        if n_samples == 0:
+            raise CattrajError(f"{self.log_path}: no sample was replayed")
+        ts = np.asarray(full.timestamps_us[first:last + 1], np.int64)
+        period = float(np.median(np.diff(ts))) / 1e6 if len(ts) > 1 else 0.5
+        recs = concat_metrics(parts)
+        metrics = {}
+        if recs is not None:
+            metrics = aggregate(recs).metrics
+        st = clock.stats
+        summary = ReplaySummary(
+            samples=n_samples, targets=n_targets, scored=n_scored, wall_s=float(t_end - t_start),
+            log_s=float((ts[-1] - ts[0]) / 1e6 + period), rate=opts.rate,
+            latency_ms=latency_table(timer), late_samples=st.late, mean_lag_ms=st.mean_lag_ms,
+            max_lag_ms=st.max_lag_ms, device=str(self.device), metrics=metrics)
+        return ReplayResult(summary=summary, records=recs, frames=frames)
+
+    def _sample(self, past: Scene, full: Scene, plan: TargetPlan, scorer: Scorer, assembler: InputAssembler,
+                uses_future: bool, s: int, timer: StageTimer) -> tuple[SampleFrame, SampleMetrics | None]:
+        with timer.stage("assemble"):
+            anns = plan.targets(past, s)
+            agents = agents_frame(past, s)
+        with timer.stage("raster"):
+            rasters = assembler.rasters(past, anns)
+        targets: list[TargetFrame] = []
+        records = None
+        if anns:
+            with timer.stage("assemble"):
+                samples = assembler.samples(past, anns, rasters)
+                batch = SampleBuilder.collate(samples)
+                if uses_future:
+                    batch.future, batch.future_mask = assembler.true_future(full, anns)
+            with timer.stage("model"):
+                result = run_model(self.predictor, batch, self.device, self.options.max_batch)
+            with timer.stage("score"):
+                targets, records = self._score(past, full, plan, scorer, anns, samples, result)
+        frame = SampleFrame(
+            sample_index=s, sample_token=past.sample_tokens[s], timestamp_us=int(past.timestamps_us[s]),
+            ego_translation=np.asarray(past.ego_translation[s], np.float64), ego_yaw=float(past.ego_yaw[s]),
+            agents=agents, targets=targets, running=scorer.running())
+        return frame, records
+
+    def _score(self, past: Scene, full: Scene, plan: TargetPlan, scorer: Scorer, anns: list[int],
+               samples: list, result: ModelResult) -> tuple[list[TargetFrame], SampleMetrics | None]:
+        gts = [scorer.ground_truth(a) for a in anns]
+        scored = [i for i, a in enumerate(anns) if a in plan.scored and gts[i][1].all()
+                  and result.trajectories.shape[2] == gts[i][0].shape[0]]
+        records, scores = None, {}
+        if scored:
+            records, sc = scorer.score(result.trajectories[scored], result.probabilities[scored],
+                                       np.stack([gts[i][0] for i in scored]),
+                                       [samples[i].instance_token for i in scored],
+                                       [samples[i].sample_token for i in scored],
+                                       [samples[i].class_name for i in scored])
+            scores = dict(zip(scored, sc))
+        yaw_all = past.ann_yaw
+        frames = []
+        for i, (a, smp) in enumerate(zip(anns, samples)):
+            real = np.flatnonzero(smp.nbr_mask)
+            nbr = smp.nbr_ann_index[real]
+            size = np.asarray(past.ann_size, np.float64)[nbr]
+            att_d = None if result.attention_distance is None else result.attention_distance[i, real]
+            att_a = None if result.attention_area is None else result.attention_area[i, real]
+            raster = None if smp.raster.size == 0 else np.transpose(smp.raster, (1, 2, 0))
+            sc = scores.get(i)
+            frames.append(TargetFrame(
+                instance_token=smp.instance_token, sample_token=smp.sample_token, class_name=smp.class_name,
+                origin=smp.origin, yaw=float(smp.yaw), trajectories=result.trajectories[i],
+                probabilities=result.probabilities[i], gt=gts[i][0], gt_mask=gts[i][1], raster=raster,
+                nbr_tokens=[past.instance_tokens[int(past.ann_instance[n])] for n in nbr.tolist()],
+                nbr_class_ids=np.asarray(smp.nbr_class, np.int64)[real],
+                nbr_centers=np.asarray(past.ann_translation, np.float64)[nbr],
+                nbr_sizes_lwh=size[:, [1, 0, 2]], nbr_yaws=yaw_all[nbr],
+                attention_distance=att_d, attention_area=att_a,
+                metrics=None if sc is None else sc.metrics,
+                off_road_modes=() if sc is None else sc.off_road_modes))
+        return frames, records
+

@@ -1,0 +1,5 @@
+"""Replay sinks: where each replayed sample goes (Rerun, metrics files, JSON lines).
+
+``replay.sinks.rerun_sink`` is the only module that imports rerun; import it only when a Rerun
+sink is wanted.
+"""

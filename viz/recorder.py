@@ -1,0 +1,193 @@
+"""One Rerun recording of a replay: the stream, its sinks (file, spawned viewer, remote viewer),
+the default blueprint, and the per-sample logging of a :class:`viz.records.SampleFrame`.
+
+The recording is deterministic apart from the ``/timing`` entities (wall-clock latencies): fixed
+application id, recording id ``<scene>-<model>-<run>``, no ``log_time`` timeline, and data that
+depends only on the log, the model and the options. A file sink writes to a temporary name that is
+renamed onto the output only when the recording closes cleanly.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import rerun as rr
+
+from cattraj.errors import CattrajError
+from cattraj.scene import MapLayers
+from viz import layout
+from viz.blueprint import default_blueprint
+from viz.records import SampleFrame, TargetFrame
+from viz.targets import clear_target, log_target
+from viz.viewer import DEFAULT_BIND, DEFAULT_PORT, spawn_viewer
+from viz.world import log_static_scene, log_world_sample
+
+
+@dataclass(frozen=True)
+class RerunOptions:
+    """Where the recording goes.
+
+    Attributes:
+        save: write an ``.rrd`` here (atomically, on close).
+        spawn: start a local viewer (needs a display) listening on ``bind:port``.
+        connect: stream to a running viewer at this URL (``rerun+http://HOST:PORT/proxy``).
+        memory_limit: the spawned viewer's memory limit (e.g. ``2GB``, ``50%``).
+        bind, port: where a spawned viewer listens (127.0.0.1 unless told otherwise).
+        viewer_executable: the ``rerun`` binary to spawn (default: the one of this environment).
+        map_max_side: pixel budget of the map image's longer side.
+    """
+
+    save: Path | None = None
+    spawn: bool = False
+    connect: str | None = None
+    memory_limit: str = "2GB"
+    bind: str = DEFAULT_BIND
+    port: int = DEFAULT_PORT
+    viewer_executable: str | None = None
+    map_max_side: int = 1024
+
+    def validate(self) -> None:
+        if self.save is None and not self.spawn and self.connect is None:
+            raise CattrajError("a Rerun recording needs a sink: --save OUT.rrd, --rerun or --connect URL")
+        if self.spawn and self.connect is not None:
+            raise CattrajError("--rerun and --connect are exclusive (spawn a viewer, or stream to one)")
+        if self.connect is not None and not self.connect.startswith(("rerun://", "rerun+http://",
+                                                                        "rerun+https://")):
+            raise CattrajError(f"--connect {self.connect!r}: expected rerun+http://HOST:PORT/proxy")
+        if self.save is not None:
+            parent = Path(self.save).resolve().parent
+            if not parent.is_dir():
+                raise CattrajError(f"--save {self.save}: folder {parent} does not exist")
+
+
+class RerunRecorder:
+    """Logs a replay to Rerun. Use as: ``open()``, ``log_scene()``, ``log_sample()`` per sample, ``close()``."""
+
+    def __init__(self, options: RerunOptions, *, scene_name: str, model_name: str, run_name: str,
+                 target_tokens: list[str]) -> None:
+        options.validate()
+        self.options = options
+        self.recording_id = layout.recording_id(scene_name, model_name, run_name)
+        self.target_tokens = list(target_tokens)
+        self._blueprint_sent = False
+        self._rec: rr.RecordingStream | None = None
+        self._viewer: subprocess.Popen | None = None
+        self._tmp: Path | None = None
+        self._active: set[str] = set()
+
+    # -- lifecycle -------------------------------------------------------------------------------
+    def open(self) -> None:
+        """Create the recording stream and attach its sinks."""
+        opts = self.options
+        rec = rr.RecordingStream(layout.APP_ID, recording_id=self.recording_id)
+        rr.set_log_time_enabled(False, recording=rec)
+        sinks: list = []
+        if opts.save is not None:
+            out = Path(opts.save)
+            self._tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
+            sinks.append(rr.FileSink(str(self._tmp)))
+        url = opts.connect
+        if opts.spawn:
+            self._viewer, url = spawn_viewer(bind=opts.bind, port=opts.port,
+                                             memory_limit=opts.memory_limit,
+                                             executable=opts.viewer_executable)
+        if url is not None:
+            sinks.append(rr.GrpcSink(url))
+        rr.set_sinks(*sinks, recording=rec)
+        self._rec = rec
+
+    def send_blueprint(self, with_attention: bool) -> None:
+        """Send the default blueprint (once). Whether the attention panels belong in it is known
+        only when the predictor first answers, so the first sample with targets sends it."""
+        if self._blueprint_sent:
+            return
+        bp = default_blueprint(self.target_tokens, with_attention)
+        rr.send_blueprint(bp, make_active=True, make_default=True, recording=self.rec)
+        self._blueprint_sent = True
+
+    def close(self, ok: bool = True) -> None:
+        """Flush and finalise every sink; move the file onto ``--save`` only when ``ok``."""
+        if self._rec is None:
+            return
+        if ok:
+            self.send_blueprint(with_attention=False)  # a replay without any target
+        rec, self._rec = self._rec, None
+        try:
+            rr.disconnect(recording=rec)  # writes the .rrd footer
+        finally:
+            del rec
+            if self._tmp is not None:
+                if ok and self._tmp.exists():
+                    os.replace(self._tmp, self.options.save)
+                else:
+                    self._tmp.unlink(missing_ok=True)
+                self._tmp = None
+
+    @property
+    def rec(self) -> rr.RecordingStream:
+        if self._rec is None:
+            raise RuntimeError("RerunRecorder.open() was not called")
+        return self._rec
+
+    # -- logging ---------------------------------------------------------------------------------
+    def log_scene(self, layers: MapLayers, description_md: str, properties: dict[str, str]) -> None:
+        """Static data: map, lanes, class colours, the description and the run's properties."""
+        rec = self.rec
+        log_static_scene(rec, layers, description_md, self.options.map_max_side)
+        rec.send_property("cattraj", rr.AnyValues(**{k: str(v) for k, v in sorted(properties.items())}))
+        for name in layout.RUNNING_METRICS:
+            rec.log(layout.running_metric_path(name), rr.SeriesLines(names=[name]), static=True)
+
+    def log_sample(self, frame: SampleFrame) -> float:
+        """Log one sample; return the milliseconds it took (also logged as ``/timing/logging_ms``)."""
+        t0 = time.perf_counter()
+        rec = self.rec
+        rec.set_time(layout.TIMELINE_SAMPLE, sequence=int(frame.sample_index))
+        rec.set_time(layout.TIMELINE_TIMESTAMP, timestamp=np.datetime64(int(frame.timestamp_us), "us"))
+        log_world_sample(rec, frame.ego_translation, frame.ego_yaw, frame.agents)
+        if frame.targets:
+            self.send_blueprint(any(t.attention_distance is not None or t.attention_area is not None
+                                    for t in frame.targets))
+        now = {t.instance_token for t in frame.targets}
+        for gone in sorted(self._active - now):
+            clear_target(rec, gone)
+        self._active = now
+        for t in frame.targets:
+            log_target(rec, t)
+            for text in target_warnings(t, frame.sample_index):
+                rec.log(layout.LOG, rr.TextLog(text, level=rr.TextLogLevel.WARN))
+        for name in layout.RUNNING_METRICS:
+            if name in frame.running:
+                rec.log(layout.running_metric_path(name), rr.Scalars(float(frame.running[name])))
+        for stage, ms in frame.timings_ms.items():
+            rec.log(layout.timing_path(stage), rr.Scalars(float(ms)))
+        rec.log(layout.timing_path("lag"), rr.Scalars(float(frame.lag_ms)))
+        if frame.late:
+            rec.log(layout.LOG, rr.TextLog(f"sample {frame.sample_index} processed "
+                                           f"{frame.lag_ms:.0f} ms behind the clock",
+                                           level=rr.TextLogLevel.WARN))
+        ms = (time.perf_counter() - t0) * 1e3
+        rec.log(layout.timing_path("logging"), rr.Scalars(ms))
+        return ms
+
+
+def target_warnings(t: TargetFrame, sample_index: int) -> list[str]:
+    """The text-log warnings of one scored target: a miss (>= 2 m over the top 5) and off-road modes."""
+    if t.metrics is None:
+        return []
+    out = []
+    where = f"target {t.instance_token} ({t.class_name}) at sample {sample_index} [{layout.pred_path(t.instance_token)}]"
+    if t.metrics.get("miss_5", 0.0) >= 0.5:
+        out.append(f"miss: {where}: every top-5 mode is >= 2 m off at some step "
+                   f"(minADE_5 {t.metrics.get('minADE_5', float('nan')):.2f} m, "
+                   f"minFDE_5 {t.metrics.get('minFDE_5', float('nan')):.2f} m)")
+    if t.off_road_modes:
+        modes = ", ".join(str(m) for m in t.off_road_modes)
+        out.append(f"off-road: {where}: mode(s) {modes} leave the drivable area "
+                   f"(off-road rate {t.metrics.get('offroad_rate', float('nan')):.2f})")
+    return out

@@ -1,0 +1,106 @@
+"""Colours and widths: per class, per mode probability, per attention weight (numpy only).
+
+Colour ramps are a few hand-picked stops interpolated linearly: matplotlib is not a runtime
+dependency, and two small ramps do not justify one.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from cattraj.classes import CLASS_GROUPS
+
+#: RGB per class group, in ``CLASS_GROUPS`` order.
+CLASS_COLORS: dict[str, tuple[int, int, int]] = {
+    "car": (52, 152, 219),
+    "truck": (155, 89, 182),
+    "bus": (230, 126, 34),
+    "motorcycle": (26, 188, 156),
+    "bicycle": (46, 204, 113),
+    "pedestrian": (241, 196, 15),
+    "static": (149, 165, 166),
+    "other": (189, 195, 199),
+}
+#: The ego vehicle's class id in the annotation context (after the class groups).
+EGO_CLASS_ID: int = len(CLASS_GROUPS)
+EGO_COLOR: tuple[int, int, int] = (231, 76, 60)
+#: nuScenes' ego (a Renault Zoe): length, width, height in metres.
+EGO_SIZE_LWH: tuple[float, float, float] = (4.084, 1.730, 1.562)
+
+#: Map layer colours (RGBA) for the world view, painted in this order.
+MAP_LAYER_COLORS: dict[str, tuple[int, int, int, int]] = {
+    "drivable_area": (90, 90, 90, 255),
+    "carpark_area": (120, 110, 90, 255),
+    "walkway": (60, 80, 140, 255),
+    "ped_crossing": (150, 150, 170, 255),
+}
+LANE_COLOR: tuple[int, int, int, int] = (200, 200, 200, 110)
+GT_COLOR: tuple[int, int, int, int] = (255, 255, 255, 255)
+
+# Probability ramp: low = dim blue, mid = magenta, high = warm yellow.
+_PROB_STOPS = np.array([0.0, 0.5, 1.0])
+_PROB_RGB = np.array([[60, 70, 170], [200, 60, 150], [255, 210, 50]], dtype=np.float64)
+# Attention ramp: faint white -> saturated red.
+_ATT_RGB = np.array([[240, 240, 240], [220, 20, 30]], dtype=np.float64)
+
+
+def class_annotations() -> list[tuple[int, str, tuple[int, int, int]]]:
+    """``(id, label, rgb)`` for every class group and the ego, for Rerun's AnnotationContext."""
+    rows = [(i, name, CLASS_COLORS[name]) for i, name in enumerate(CLASS_GROUPS)]
+    rows.append((EGO_CLASS_ID, "ego", EGO_COLOR))
+    return rows
+
+
+def probability_style(probabilities: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Colours ``(K, 4)`` uint8 RGBA and radii ``(K,)`` metres for K modes from their probabilities.
+
+    The hue follows the absolute probability (comparable across targets); width and opacity follow
+    the probability relative to the most likely mode, so the favourite mode is always the boldest.
+    """
+    p = np.clip(np.asarray(probabilities, dtype=np.float64), 0.0, 1.0)
+    rgb = np.stack([np.interp(p, _PROB_STOPS, _PROB_RGB[:, c]) for c in range(3)], axis=-1)
+    top = float(p.max()) if p.size else 1.0
+    rel = p / top if top > 0 else np.ones_like(p)
+    alpha = 70.0 + 185.0 * rel
+    colors = np.concatenate([rgb, alpha[:, None]], axis=-1).round().astype(np.uint8)
+    radii = 0.06 + 0.30 * rel
+    return colors, radii
+
+
+def attention_colors(weights: np.ndarray) -> np.ndarray:
+    """RGBA ``(N, 4)`` uint8 tint of N neighbours by attention weight (scaled by the largest)."""
+    w = np.clip(np.asarray(weights, dtype=np.float64), 0.0, None)
+    top = float(w.max()) if w.size else 0.0
+    rel = w / top if top > 0 else np.zeros_like(w)
+    rgb = _ATT_RGB[0] + rel[:, None] * (_ATT_RGB[1] - _ATT_RGB[0])
+    alpha = 60.0 + 195.0 * rel
+    return np.concatenate([rgb, alpha[:, None]], axis=-1).round().astype(np.uint8)
+
+
+def compose_map(masks: dict[str, np.ndarray], max_side: int = 1024) -> tuple[np.ndarray, int]:
+    """The map layers as one RGBA image, downsampled so its longer side is at most ``max_side``.
+
+    Args:
+        masks: layer name -> ``(H, W)`` uint8 in {0, 1}, row ``r`` at global ``y = y0 + r * res``
+            (rows grow with y, as in :class:`cattraj.scene.MapLayers`).
+        max_side: pixel budget of the longer side.
+    Returns:
+        ``(h, w, 4)`` uint8 RGBA (transparent where no layer is set), rows growing with y, and the
+        integer downsampling factor ``f`` (one output pixel covers ``f x f`` input pixels; a layer
+        is painted where any of them is set).
+    """
+    if not masks:
+        return np.zeros((0, 0, 4), np.uint8), 1
+    h, w = next(iter(masks.values())).shape
+    f = max(1, int(np.ceil(max(h, w) / max_side)))
+    oh, ow = int(np.ceil(h / f)), int(np.ceil(w / f))
+    out = np.zeros((oh, ow, 4), np.uint8)
+    for name, rgba in MAP_LAYER_COLORS.items():
+        m = masks.get(name)
+        if m is None:
+            continue
+        pad = np.zeros((oh * f, ow * f), bool)
+        pad[:h, :w] = np.asarray(m) > 0
+        on = pad.reshape(oh, f, ow, f).any(axis=(1, 3))
+        out[on] = rgba
+    return out, f
