@@ -19,12 +19,14 @@ def quaternion_yaw(q_wxyz: np.ndarray) -> np.ndarray:
     """Yaw (radians, CCW from global +x) of quaternions ``(..., 4)`` in (w, x, y, z) order.
 
     Same value as the devkit's ``quaternion_yaw``: the arctan2 of the rotated x axis projected on
-    the ground plane.
+    the ground plane. Like pyquaternion (which normalises before building the rotation matrix) it
+    holds for quaternions that are not exactly unit (tables store them rounded, e.g. to 8 digits).
     """
     q = np.asarray(q_wxyz, dtype=np.float64)
     w, x, y, z = q[..., 0], q[..., 1], q[..., 2], q[..., 3]
-    # First column of the rotation matrix: R[0,0] and R[1,0].
-    r00 = 1.0 - 2.0 * (y * y + z * z)
+    # First column of the rotation matrix, times |q|^2 (the homogeneous form, so no normalisation
+    # is needed: arctan2 is scale-invariant): R[0,0] and R[1,0].
+    r00 = w * w + x * x - y * y - z * z
     r10 = 2.0 * (x * y + w * z)
     return np.arctan2(r10, r00)
 
