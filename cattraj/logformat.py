@@ -294,6 +294,10 @@ def _check_scene(scene: Scene, path: Path) -> None:
     _check_array(path, scene.ann_translation, "ann_translation", np.float64, (a, 3), finite=True)
     _check_array(path, scene.ann_size, "ann_size", np.float64, (a, 3), finite=True)
     _check_array(path, scene.ann_rotation, "ann_rotation", np.float64, (a, 4), finite=True)
+    with np.errstate(all="ignore"):  # the logged yaw must exist (huge quaternions overflow)
+        for name in ("ego_rotation", "ann_rotation"):
+            if not np.isfinite(quaternion_yaw(getattr(scene, name))).all():
+                raise _bad(path, name, "holds quaternions too large to give a finite yaw")
     for name in ("ann_prev", "ann_next"):
         _check_range(path, _check_array(path, getattr(scene, name), name, np.int32, (a,)), name, -1, a)
     _check_strings(path, scene.ann_visibility, "ann_visibility", a)
@@ -790,8 +794,9 @@ def read_scene(path: Path) -> Scene:
                            f"{header.num_samples} (incomplete log)")
     stats = summary.statistics
     if stats is not None:
-        counts = {ch.topic: stats.channel_message_counts.get(cid, 0)
-                  for cid, ch in summary.channels.items()}
+        counts: dict[str, int] = {}
+        for cid, ch in summary.channels.items():
+            counts[ch.topic] = counts.get(ch.topic, 0) + stats.channel_message_counts.get(cid, 0)
         for topic in _MODEL_TOPICS:
             if counts.get(topic, 0) != len(samples):
                 raise CattrajError(f"{path}: the summary counts {counts.get(topic, 0)} '{topic}' "
