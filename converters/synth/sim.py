@@ -27,7 +27,7 @@ from converters.synth.roadnet import CROSS_WIDTH, DIRS, WALK_WIDTH, Lane, Networ
 
 DT = 0.25  # simulation step (s)
 SAMPLE_DT = 0.5  # annotation period (s)
-WARMUP = 6.0  # simulated seconds before the first sample
+WARMUP = 4.0  # simulated seconds before the first sample
 REGION_HALF = 100.0  # half-size of the square region round the scene's junction (m)
 LOOKAHEAD = 80.0
 MAX_AGENTS = 60
@@ -46,7 +46,7 @@ class Track:
 class _Veh:
     __slots__ = ("track", "w", "l", "lane", "s", "v", "v0", "a_max", "b", "T", "s0", "a_lat", "route",
                  "lc_from", "lc_t", "lc_dur", "lc_d0", "kerb_off", "ego", "stop_done", "stop_wait",
-                 "dwell", "x", "y", "yaw", "alive", "bike")
+                 "dwell", "x", "y", "yaw", "alive", "bike", "why")
 
     def __init__(self, track: Track, category: str, rng: np.random.Generator, lane: int, s: float,
                  ego: bool = False) -> None:
@@ -66,6 +66,7 @@ class _Veh:
         self.dwell: tuple[int, float, float] | None = None  # (lane, s, seconds left)
         self.x = self.y = self.yaw = 0.0
         self.alive = True
+        self.why = ""  # what limits it now: free / leader / stop (for statistics and tests)
 
 
 class _Ped:
@@ -119,14 +120,15 @@ class _World:
         self.vmax = [self._curve_speed_limit(ln) for ln in self.lanes]
         self.signal = {}
         for jn in net.junctions:
-            g = rng.uniform(11.0, 17.0, 2)
+            g = rng.uniform(8.0, 14.0, 2)
             self.signal[jn.idx] = (float(g[0]), float(g[1]), float(rng.uniform(0.0, 60.0)))
         self.occ: dict[int, list[_Veh]] = {}
         self.busy_cross: set[int] = set()
         self._conflict_cache: dict[tuple, bool] = {}
         self.entries = self._entries()
-        self.rate = float(rng.uniform(0.02, 0.05))
+        self.rate = float(rng.uniform(0.04, 0.08))
         self._pending: dict[int, tuple[int, bool]] = {}
+        self._why = ""
 
     # -- geometry helpers ---------------------------------------------------------------------
     def inside(self, x: float, y: float, margin: float = 0.0) -> bool:
@@ -176,7 +178,7 @@ class _World:
             opts = [c for c in self.lanes[lane_idx].succ] or opts
         if not opts:
             return -1
-        weight = {"straight": 0.5, "left": 0.25, "right": 0.25}
+        weight = {"straight": 0.34, "left": 0.33, "right": 0.33}
         by_move: dict[str, list[int]] = {}
         for c in opts:
             by_move.setdefault(self.lanes[c].maneuver, []).append(c)
@@ -280,7 +282,7 @@ class _World:
                 ln = self.lanes[li]
                 for o in self.occ.get(li, ()):
                     togo = ln.length - o.s
-                    if (togo < 40.0 and o.v > 1.5) or togo < 8.0:
+                    if (o.v > 1.0 and togo < 4.5 * o.v) or (togo < 6.0 and o.v > 0.3):
                         if kind == "far" and o.route and o.route[0] >= 0 and not self.lanes[o.route[0]].maneuver == "straight" \
                                 and not self.lanes[o.route[0]].near_turn:
                             continue  # opposing far turn: no conflict
@@ -309,7 +311,7 @@ class _World:
         v0 = v.v0
         if cur.kind == "lane_connector":
             v0 = min(v0, math.sqrt(v.a_lat * self.vmax[v.lane]))
-        gap, vl = math.inf, 0.0
+        gap, vl, why = math.inf, 0.0, "free"
         a_curve = math.inf
         base = -v.s
         elems = [v.lane] + v.route
@@ -321,7 +323,7 @@ class _World:
                 if v.ego:  # the ego stops at a dead end
                     g = base - half
                     if g < gap:
-                        gap, vl = g, 0.0
+                        gap, vl, why = g, 0.0, "end"
                 break
             ln = lanes[e]
             for o in self.occ.get(e, ()):
@@ -331,31 +333,32 @@ class _World:
                 if pos > 0.0:
                     g = pos - half - o.l / 2
                     if g < gap:
-                        gap, vl = g, o.v
+                        gap, vl, why = g, o.v, "leader"
             if n_e > 0 and ln.kind == "lane_connector" and self.vmax[e] < math.inf:
                 vc = math.sqrt(v.a_lat * self.vmax[e])
                 if v.v > vc:
                     a_curve = min(a_curve, (vc * vc - v.v * v.v) / (2.0 * max(base, 2.0)))
-            stop_pos = None
+            stop_pos, stop_why = None, ""
             if ln.kind == "lane":
                 if v.dwell is not None and v.dwell[0] == e and base + v.dwell[1] > 0.0:
-                    stop_pos = base + v.dwell[1]
+                    stop_pos, stop_why = base + v.dwell[1], "dwell"
                 if ln.to_j >= 0 and (stop_pos is None) and n_e + 1 < len(elems):
                     line = base + ln.stop_s
                     if line - half > -0.5:
                         stop_pos = self._control_stop(v, ln, elems[n_e + 1], line, n_e)
+                        stop_why = self._why
                 if ln.cross_end >= 0 and ln.cross_end in self.busy_cross:
                     p = base + ln.length - CROSS_WIDTH - 0.8
                     if p - half > 0.0 and (p - half) > v.v * v.v / 12.0:
-                        stop_pos = p if stop_pos is None else min(stop_pos, p)
+                        stop_pos, stop_why = (p, "crosswalk") if stop_pos is None or p < stop_pos else (stop_pos, stop_why)
                 if n_e > 0 and ln.cross_start >= 0 and ln.cross_start in self.busy_cross:
                     p = base - 0.8
                     if p - half > 0.0 and (p - half) > v.v * v.v / 12.0:
-                        stop_pos = p if stop_pos is None else min(stop_pos, p)
+                        stop_pos, stop_why = (p, "crosswalk") if stop_pos is None or p < stop_pos else (stop_pos, stop_why)
             if stop_pos is not None:
                 g = stop_pos - half
                 if g < gap:
-                    gap, vl = max(g, 0.05), 0.0
+                    gap, vl, why = max(g, 0.05), 0.0, stop_why
             base += ln.length
         vv = v.v
         free = 1.0 - (vv / max(v0, 0.1)) ** 4
@@ -365,23 +368,28 @@ class _World:
         else:
             acc = v.a_max * free
         acc = min(acc, a_curve)
+        v.why = why if gap < 60.0 else "free"
         return min(max(acc, -7.5), v.a_max)
 
     def _control_stop(self, v: _Veh, ln: Lane, nxt: int, line: float, n_e: int) -> float | None:
         """Stop-line position (path distance) if the vehicle must stop there, else None."""
+        self._why = "control"
         if nxt < 0:
             return None
         conn = self.lanes[nxt]
         if ln.control == "signal":
             st = self.light(ln.to_j, ln.arm_to)
             if st == "red":
+                self._why = "red"
                 return line
             if st == "amber" and line - v.l / 2 > v.v * v.v / (2.0 * v.b):
                 return line
             if conn.maneuver != "straight" and not conn.near_turn and self.conflict(ln.to_j, ln.arm_to, "far"):
+                self._why = "yield"
                 return line
             return None
         if ln.control == "stop":
+            self._why = "stop_sign"
             if v.stop_done == ln.idx:
                 return None
             if n_e == 0 and line - v.l / 2 < 2.0 and v.v < 0.4:
@@ -391,6 +399,7 @@ class _World:
                     return None
             return line
         if ln.control == "priority":
+            self._why = "yield"
             if conn.maneuver != "straight" and not conn.near_turn and self.conflict(ln.to_j, ln.arm_to, "far"):
                 return line
         return None
@@ -589,15 +598,23 @@ def simulate_scene(net: Network, rng: np.random.Generator, n_samples: int) -> Sc
     ego = w.add_vehicle("vehicle.car", ego_lane, ego_s, ego=True)
 
     # Initial traffic on the region's lanes (plus one of every must-have class).
-    n_init = int(rng.integers(12, 22))
+    n_init = int(rng.integers(15, 25))
     cats = list(ROAD_MUST) + [draw_category(rng, ROAD_MIX) for _ in range(n_init - len(ROAD_MUST))]
+    conns = [lanes[c] for c in net.junctions[center].connectors]
     inside_lanes = [ln for ln in road_lanes if w.inside(*ln.path.pose(ln.length / 2)[:2], 10.0)]
     for cat in cats:
         for _ in range(20):
-            ln = inside_lanes[int(rng.integers(len(inside_lanes)))]
+            u = rng.random()
+            near = u < 0.55  # most start on an approach to the scene's junction, some inside it
+            pool = [lanes[i] for i in incoming] if near else conns if u < 0.75 else inside_lanes
+            ln = pool[int(rng.integers(len(pool)))]
             if cat == "vehicle.bicycle" and ln.siblings:
                 ln = lanes[ln.siblings[-1]]
-            s = float(rng.uniform(0.0, ln.length))
+            s = float(rng.uniform(max(0.0, ln.length - 80.0), ln.length - 6.0) if near
+                      else rng.uniform(0.0, ln.length))
+            if ln.kind == "lane_connector" and (cat == "vehicle.bicycle" or (
+                    net.junctions[center].control == "signal" and w.light(center, ln.arm_from) != "green")):
+                continue  # inside the junction only on a green movement
             x, y, _ = ln.path.pose(s)
             if w.inside(x, y, 5.0) and w.lane_free(ln.idx, s, 14.0, 14.0):
                 w.add_vehicle(cat, ln.idx, s)
