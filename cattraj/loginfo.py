@@ -1,0 +1,106 @@
+"""``cattraj info LOG.mcap``: what a log holds, from its metadata, attachments and MCAP summary.
+
+No message is decoded: counts come from the log's ``cattraj.scene`` metadata (checked against the
+messages when the log is read in full) and the MCAP statistics record.
+"""
+
+from __future__ import annotations
+
+import json
+from collections import Counter
+from pathlib import Path
+from typing import Any
+
+from cattraj.classes import CLASS_GROUPS, class_of_category
+from cattraj.logformat import read_header
+from cattraj.logformat_container import check_complete, read_bytes, read_summary
+
+
+def log_info(path: Path) -> dict[str, Any]:
+    """A plain-JSON description of one log.
+
+    Keys: ``path``, ``bytes``, ``format_version``, ``writer``, ``scene``, ``scene_token``,
+    ``location``, ``dataset_version``, ``description``, ``start_time_us``, ``end_time_us``,
+    ``duration_s``, ``samples``, ``annotations``, ``instances``, ``agents_per_class`` (instances per
+    :data:`cattraj.classes.CLASS_GROUPS` class, every class present), ``categories`` (instances
+    per nuScenes category), ``topics`` (topic -> message count), ``messages``, ``map`` (location,
+    resolution, origin and extent of the rasterised region in global metres, pixel shape, layers,
+    lanes, canvas size), ``splits``, ``prediction_tokens`` (a count), ``provenance``.
+
+    Raises:
+        CattrajError: the file is missing, truncated, corrupt, foreign or of an unknown version.
+    """
+    path = Path(path)
+    header = read_header(path)
+    data = read_bytes(path)
+    check_complete(data, path)
+    summary, _ = read_summary(data, path)
+    counts = dict(summary.statistics.channel_message_counts) if summary.statistics else {}
+    topics: dict[str, int] = {}
+    for cid, channel in sorted(summary.channels.items()):
+        topics[channel.topic] = topics.get(channel.topic, 0) + int(counts.get(cid, 0))
+    per_class = Counter(class_of_category(c) for c in header.instance_categories)
+    m = header.map
+    h, w = m.shape if m.masks else (0, 0)
+    x0, y0 = m.origin_xy
+    return {
+        "path": str(path),
+        "bytes": len(data),
+        "format_version": header.format_version,
+        "writer": header.writer,
+        "scene": header.name,
+        "scene_token": header.token,
+        "location": header.location,
+        "dataset_version": header.version,
+        "description": header.description,
+        "start_time_us": header.start_time_us,
+        "end_time_us": header.end_time_us,
+        "duration_s": (header.end_time_us - header.start_time_us) / 1e6,
+        "samples": header.num_samples,
+        "annotations": header.num_annotations,
+        "instances": len(header.instance_tokens),
+        "agents_per_class": {c: per_class.get(c, 0) for c in CLASS_GROUPS},
+        "categories": dict(sorted(Counter(header.instance_categories).items())),
+        "topics": topics,
+        "messages": sum(topics.values()),
+        "map": {
+            "location": header.location,
+            "resolution_m": m.resolution,
+            "origin_px": list(m.origin_px),
+            "shape_px": [h, w],
+            "x_min": x0, "y_min": y0, "x_max": x0 + w * m.resolution, "y_max": y0 + h * m.resolution,
+            "width_m": w * m.resolution, "height_m": h * m.resolution,
+            "layers": sorted(m.masks),
+            "lanes": len(m.lanes),
+            "canvas_edge_m": list(m.canvas_edge),
+        },
+        "splits": list(header.splits),
+        "prediction_tokens": len(header.prediction_tokens),
+        "provenance": dict(header.provenance),
+    }
+
+
+def _human(info: dict[str, Any]) -> str:
+    m = info["map"]
+    lines = [
+        f"{info['path']}  ({info['bytes']} bytes, log format {info['format_version']}, {info['writer']})",
+        f"scene      {info['scene']} ({info['scene_token']}) at {info['location']}, {info['dataset_version']}",
+        f"time       {info['duration_s']:.2f} s from {info['start_time_us']} us",
+        f"counts     {info['samples']} samples, {info['annotations']} annotations, "
+        f"{info['instances']} instances, {info['prediction_tokens']} prediction tokens",
+        "agents     " + ", ".join(f"{k} {v}" for k, v in info["agents_per_class"].items() if v),
+        f"map        x {m['x_min']:.1f}..{m['x_max']:.1f} m, y {m['y_min']:.1f}..{m['y_max']:.1f} m "
+        f"({m['shape_px'][1]} x {m['shape_px'][0]} px at {m['resolution_m']} m), "
+        f"layers {', '.join(m['layers'])}, {m['lanes']} lanes",
+        f"splits     {', '.join(info['splits']) or 'none'}",
+        "topics",
+    ]
+    lines += [f"  {t:<28} {n}" for t, n in info["topics"].items()]
+    lines += [f"provenance {k}: {v}" for k, v in info["provenance"].items()]
+    return "\n".join(lines)
+
+
+def run_info(log: Path, as_json: bool) -> None:
+    """Print :func:`log_info` as JSON (``as_json``) or as a short human-readable summary."""
+    info = log_info(Path(log))
+    print(json.dumps(info, indent=2) if as_json else _human(info))
