@@ -1,7 +1,7 @@
 """A torch ``Dataset`` of agent-centric samples over a folder of scene logs (``*.mcap``).
 
-Indexing reads each log once: its header decides whether the scene can hold targets for the
-selection (split membership, prediction tokens); only then are its annotations read and the targets
+Indexing reads each log once: with a split, its header first decides whether the scene can hold
+targets (split membership, prediction tokens); only then are its annotations read and the targets
 chosen (:func:`cattraj.targets.select_targets`). The index kept in memory is two small int arrays
 (log number, annotation index per target) plus the log paths; no Scene is kept.
 
@@ -90,11 +90,10 @@ class LogDataset(Dataset):
         log_ids: list[np.ndarray] = []
         anns: list[np.ndarray] = []
         for path in paths:
-            header = read_header(path)
-            if split is not None and split not in header.splits:
-                continue
-            if targets == "split" and not header.prediction_tokens:
-                continue
+            if split is not None:  # the header alone can rule the log out
+                header = read_header(path)
+                if split not in header.splits or (targets == "split" and not header.prediction_tokens):
+                    continue
             chosen = select_targets(read_scene(path), targets, split)
             if not chosen:
                 continue
