@@ -58,6 +58,9 @@ class TrajectoryEncoderConfig:
     share_target_neighbour: bool = True
     #: Append the validity mask as an input channel, so a padded step differs from a real zero state.
     mask_channel: bool = True
+    #: Fixed divisors of the 5 history features (x, y m; speed m/s; accel m/s^2; yaw rate rad/s),
+    #: so the LSTM sees values of order 1 (our choice; the paper gives no normalisation).
+    input_scale: tuple[float, ...] = field(default=(10.0, 10.0, 10.0, 2.0, 0.5), metadata=_range(1e-6))
 
 
 @dataclass(frozen=True)
@@ -90,6 +93,9 @@ class DecoderConfig:
     dropout: float = field(default=0.2, metadata=_range(0.0, 0.95))
     #: Stop the score head's gradient from flowing into the predicted trajectories.
     detach_score_input: bool = False
+    #: The trajectory head predicts positions in units of this many metres (our choice, like
+    #: ``input_scale``); the score head's path encoder sees them in the same units.
+    output_scale: float = field(default=10.0, metadata=_range(1e-6))
 
 
 @dataclass(frozen=True)

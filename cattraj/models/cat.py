@@ -45,13 +45,14 @@ class ClassAwareAttentionModel(nn.Module):
         self.cfg = cfg
         dropout = cfg.decoder.dropout
         self.map_encoder = MapEncoder(cfg.map, dropout) if cfg.map.enabled else None
-        self.target_encoder = TrajectoryEncoder(_STATE_FEATURES, cfg.encoder)
+        self.target_encoder = TrajectoryEncoder(_STATE_FEATURES, cfg.encoder, scale=cfg.encoder.input_scale)
         z_dim = self.target_encoder.out_dim
         self.neighbour_encoder: TrajectoryEncoder | None = None
         self.attention: NeighbourAttention | None = None
         if cfg.attention.enabled:
             if not cfg.encoder.share_target_neighbour:
-                self.neighbour_encoder = TrajectoryEncoder(_STATE_FEATURES, cfg.encoder)
+                self.neighbour_encoder = TrajectoryEncoder(_STATE_FEATURES, cfg.encoder,
+                                                           scale=cfg.encoder.input_scale)
             self.attention = NeighbourAttention(cfg.attention, self.target_encoder.out_dim)
             z_dim += self.attention.out_dim
         if self.map_encoder is not None:

@@ -1,7 +1,8 @@
 """K decoders (Fig. 3 of the paper), run as one batched module.
 
 Each decoder k has
-* a trajectory head: z -> Dense 128 (ELU, dropout) -> Dense 2T: mode k's path in the target frame;
+* a trajectory head: z -> Dense 128 (ELU, dropout) -> Dense 2T: mode k's path in the target frame
+  (in units of ``output_scale`` metres, multiplied out before returning);
 * a score head: mode k's path re-encoded by a trajectory encoder (Conv1D -> LSTM x L over the T
   predicted points), concatenated with z -> Dense 128 (ELU, dropout) -> Dense 1: mode k's logit.
 The K heads have their own weights (:class:`MultiHeadLinear`); the path re-encoder is one module
@@ -26,6 +27,7 @@ class MultimodalDecoder(nn.Module):
                  encoder_cfg: TrajectoryEncoderConfig, horizon: int = FUT_STEPS) -> None:
         super().__init__()
         self.num_modes, self.horizon, self.detach = num_modes, horizon, cfg.detach_score_input
+        self.output_scale = cfg.output_scale
         self.traj_head = nn.Sequential(MultiHeadDenseELU(num_modes, z_dim, cfg.hidden, cfg.dropout),
                                        MultiHeadLinear(num_modes, cfg.hidden, 2 * horizon))
         self.path_encoder = TrajectoryEncoder(2, encoder_cfg, use_mask=False)
@@ -35,8 +37,8 @@ class MultimodalDecoder(nn.Module):
 
     def forward(self, z: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         B, K, T = z.shape[0], self.num_modes, self.horizon
-        traj = self.traj_head(z).view(B, K, T, 2)
-        paths = traj.detach() if self.detach else traj
+        scaled = self.traj_head(z).view(B, K, T, 2)  # in units of output_scale metres
+        paths = scaled.detach() if self.detach else scaled
         enc = self.path_encoder(paths.reshape(B * K, T, 2)).view(B, K, -1)
         logits = self.score_head(torch.cat([enc, z.unsqueeze(1).expand(B, K, z.shape[-1])], dim=-1))
-        return traj, logits.squeeze(-1)
+        return scaled * self.output_scale, logits.squeeze(-1)

@@ -11,6 +11,7 @@ import torch
 from torch import nn
 
 from cattraj.config import TrajectoryEncoderConfig
+from cattraj.errors import CattrajError
 
 
 class TrajectoryEncoder(nn.Module):
@@ -20,10 +21,16 @@ class TrajectoryEncoder(nn.Module):
         in_features: F, e.g. 5 for (x, y, speed, acceleration, yaw rate), 2 for a predicted path.
         cfg: layer sizes; ``cfg.mask_channel`` adds the mask as an input channel.
         use_mask: False for inputs that are never masked (the score head's predicted paths).
+        scale: ``(F,)`` fixed divisors applied to the inputs (None: none).
     """
 
-    def __init__(self, in_features: int, cfg: TrajectoryEncoderConfig, use_mask: bool = True) -> None:
+    def __init__(self, in_features: int, cfg: TrajectoryEncoderConfig, use_mask: bool = True,
+                 scale: tuple[float, ...] | None = None) -> None:
         super().__init__()
+        if scale is not None and len(scale) != in_features:
+            raise CattrajError(f"model.encoder.input_scale: expected {in_features} values, got {len(scale)}")
+        inv = torch.tensor([1.0 / s for s in scale]) if scale is not None else torch.ones(in_features)
+        self.register_buffer("inv_scale", inv, persistent=False)
         self.mask_channel = use_mask and cfg.mask_channel
         self.conv = nn.Conv1d(in_features + int(self.mask_channel), cfg.conv_channels, cfg.kernel_size,
                               padding=cfg.kernel_size // 2)
@@ -33,6 +40,7 @@ class TrajectoryEncoder(nn.Module):
 
     def forward(self, seq: torch.Tensor, mask: torch.Tensor | None = None) -> torch.Tensor:
         steps = seq.shape[1]
+        seq = seq * self.inv_scale
         if mask is not None:
             seq = seq * mask.unsqueeze(-1).to(seq.dtype)
             if self.mask_channel:
