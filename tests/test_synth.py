@@ -188,29 +188,30 @@ def test_every_class_parked_vehicles_and_track_lifetimes(tables: dict) -> None:
 
 def test_vehicles_follow_lanes_and_turn_both_ways(tables: dict, synth_root: Path) -> None:
     from nuscenes.map_expansion.arcline_path_utils import discretize_lane
+    from scipy.spatial import cKDTree
 
     cat = {c["token"]: c["name"] for c in tables["category"]}
     inst_cat = {i["token"]: cat[i["category_token"]] for i in tables["instance"]}
     loc_of_scene = {s["token"]: next(lg["location"] for lg in tables["log"] if lg["token"] == s["log_token"])
                     for s in tables["scene"]}
     scene_of_sample = {s["token"]: s["scene_token"] for s in tables["sample"]}
+    parked = next(x["token"] for x in tables["attribute"] if x["name"] == "vehicle.parked")
     poses = {}
     for loc in LOCATIONS:
         m = _map(synth_root, loc)
-        poses[loc] = np.array([p[:2] for arcs in m["arcline_path_3"].values() for p in discretize_lane(arcs, 0.5)])
+        poses[loc] = cKDTree(np.array([p[:2] for arcs in m["arcline_path_3"].values()
+                                       for p in discretize_lane(arcs, 0.5)]))
     near, total = 0, 0
     yaw_change: dict[str, list[float]] = defaultdict(list)
     for a in tables["sample_annotation"]:
         c = inst_cat[a["instance_token"]]
         if c not in ("vehicle.car", "vehicle.truck", "vehicle.bus.rigid") or not a["attribute_tokens"]:
             continue
-        attr = next(x["name"] for x in tables["attribute"] if x["token"] == a["attribute_tokens"][0])
-        if attr == "vehicle.parked":
+        if a["attribute_tokens"][0] == parked:
             continue
         w, _, _, z = a["rotation"]
         yaw_change[a["instance_token"]].append(2 * math.atan2(z, w))
-        p = poses[loc_of_scene[scene_of_sample[a["sample_token"]]]]
-        d = np.hypot(p[:, 0] - a["translation"][0], p[:, 1] - a["translation"][1]).min()
+        d, _ = poses[loc_of_scene[scene_of_sample[a["sample_token"]]]].query(a["translation"][:2])
         near += d < 0.8
         total += 1
     assert total > 300 and near / total > 0.9, near / total  # lane changes are the rest

@@ -215,8 +215,8 @@ def _write(out: Path, plan: list[tuple[str, str]], seed: int, version: str, spli
         w.add({"category": "semantic_prior", "token": t, "filename": fname, "log_tokens": logs_of[loc]})
     w.close()
     assert all((tdir / f"{t}.json").exists() for t in TABLES)
-    with open(out / "maps" / "prediction" / "prediction_scenes.json", "w") as fh:
-        json.dump({k: prediction[k] for k in sorted(prediction)}, fh, separators=(",", ":"))
+    (out / "maps" / "prediction" / "prediction_scenes.json").write_text(
+        json.dumps({k: prediction[k] for k in sorted(prediction)}, separators=(",", ":")))
 
     known = scene_splits()
     per_split = {s: sum(1 for n in prediction if n in set(known[s])) for s in splits}

@@ -11,6 +11,8 @@ import json
 from pathlib import Path as FsPath
 from typing import Iterable, Sequence
 
+import numpy as np
+
 from converters.synth.geometry import Frame, Path
 from converters.synth.tokens import TokenGen
 
@@ -77,17 +79,25 @@ class MapBuilder:
         self.connectivity[token] = {"incoming": list(incoming), "outgoing": list(outgoing)}
 
     # -- output -------------------------------------------------------------------------------
-    def global_nodes(self) -> list[Point]:
-        return [self.frame.xy(x, y) for x, y in self._xy]
+    def global_nodes(self) -> np.ndarray:
+        """``(N, 2)`` global coordinates of the nodes, in node order."""
+        xy = np.asarray(self._xy, dtype=np.float64).reshape(-1, 2)
+        c, s = np.cos(self.frame.theta), np.sin(self.frame.theta)
+        return np.stack([c * xy[:, 0] - s * xy[:, 1] + self.frame.tx,
+                         s * xy[:, 0] + c * xy[:, 1] + self.frame.ty], axis=1)
 
     def to_json(self) -> dict:
         """The map-expansion object (global frame)."""
         w, h = self.canvas_edge
-        for rec, (gx, gy) in zip(self.layers["node"], self.global_nodes()):
-            if not (0.0 <= gx <= w and 0.0 <= gy <= h):
-                raise ValueError(f"map node {rec['token']} at ({gx:.1f}, {gy:.1f}) is outside the canvas {w}x{h}")
-            rec["x"] = round(gx, 4)
-            rec["y"] = round(gy, 4)
+        g = self.global_nodes()
+        outside = ~((g[:, 0] >= 0.0) & (g[:, 0] <= w) & (g[:, 1] >= 0.0) & (g[:, 1] <= h))
+        if outside.any():
+            i = int(np.argmax(outside))
+            raise ValueError(f"map node {self.layers['node'][i]['token']} at ({g[i, 0]:.1f}, {g[i, 1]:.1f}) "
+                             f"is outside the canvas {w}x{h}")
+        for rec, (gx, gy) in zip(self.layers["node"], np.round(g, 4).tolist()):
+            rec["x"] = gx
+            rec["y"] = gy
         out: dict = {"version": "1.3"}
         for name in LIST_LAYERS:
             out[name] = self.layers[name]
@@ -100,5 +110,5 @@ class MapBuilder:
 def write_map(path: FsPath, obj: dict) -> None:
     """Write a map object compactly with a fixed key order (byte-identical for the same input)."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    with open(path, "w") as fh:
-        json.dump(obj, fh, separators=(",", ":"))
+    # json.dumps (C encoder) then one write: json.dump streams through the slow Python encoder.
+    path.write_text(json.dumps(obj, separators=(",", ":")))
