@@ -211,3 +211,63 @@ def test_region_outside_the_canvas_is_an_error():
         mx.region_pixels(LOCATION, np.array([[-500.0, -500.0]]))
     with pytest.raises(CattrajError, match="no map region"):
         mx.region_pixels(LOCATION, np.zeros((0, 2)))
+
+
+# ------------------------------------------------------------------------------------------
+# The shared synthetic dataset: the map layers as logged (read back from the MCAP files)
+
+
+def _assert_crops_equal(full: np.ndarray, scenes: list, layer: str) -> None:
+    for scene in scenes:
+        m = scene.map
+        (c0, r0), (h, w) = m.origin_px, m.shape
+        ref = full[r0:r0 + h, c0:c0 + w]
+        ours = m.masks[layer]
+        assert ref.any() or layer != "drivable_area"
+        assert _iou(ours > 0, ref > 0) >= 0.99, (scene.name, layer)
+        assert np.array_equal(ours, ref), (scene.name, layer, int(np.count_nonzero(ours != ref)))
+
+
+def test_logged_masks_equal_the_devkit_on_the_synthetic_maps(synth_root, synth_scenes, devkit_metric_config):
+    """Every logged scene's crop equals the devkit's full-map mask, exactly.
+
+    ``drivable_area`` on all four maps comes from the session's devkit off-road metric, which
+    builds exactly these full-map masks (no extra cost); the other layers are checked on the two
+    smaller canvases (onenorth 321 Mpx, boston 631 Mpx): each devkit full-map mask costs ~1 s here.
+    """
+    import gc
+
+    from nuscenes.eval.prediction.metrics import OffRoadRate
+
+    offroad = next(m for m in devkit_metric_config.metrics if isinstance(m, OffRoadRate))
+    by_location: dict[str, list] = {}
+    for scene in synth_scenes:
+        by_location.setdefault(scene.location, []).append(scene)
+    assert len(by_location) >= 2
+    for location, scenes in sorted(by_location.items()):
+        _assert_crops_equal(offroad.drivable_area_polygons[location], scenes, "drivable_area")
+        if location not in ("singapore-onenorth", "boston-seaport"):
+            continue
+        nmap = _devkit_map(synth_root, location)
+        for layer in LAYERS[1:]:
+            full = nmap.get_map_mask(None, 0, [layer], canvas_size=None)[0]
+            _assert_crops_equal(full, scenes, layer)
+            del full
+            gc.collect()
+    assert {"singapore-onenorth", "boston-seaport"} & set(by_location)
+
+
+def test_logged_lanes_equal_the_devkit_on_the_synthetic_maps(synth_root, synth_scenes):
+    for scene in synth_scenes:
+        nmap = _devkit_map(synth_root, scene.location)
+        m = scene.map
+        tokens = [lane.token for lane in m.lanes]
+        ref = nmap.discretize_lanes(tokens, 1.0)
+        for lane in m.lanes:
+            want = np.array(ref[lane.token], dtype=np.float64).reshape(-1, 3)
+            assert lane.poses.shape == want.shape and np.allclose(lane.poses, want, rtol=0, atol=1e-9)
+        x0, y0 = m.origin_xy
+        h, w = m.shape
+        near = nmap.get_records_in_patch((x0, y0, x0 + w * 0.1, y0 + h * 0.1), ["lane", "lane_connector"])
+        assert set(near["lane"]) | set(near["lane_connector"]) <= set(tokens)
+        assert len(tokens) > 10
