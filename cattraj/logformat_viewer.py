@@ -56,23 +56,23 @@ VIEWER_TOPICS: dict[str, type] = {
     TOPIC_LANES: SceneUpdate,
 }
 
-#: RGB (0-255) of every class group (``cattraj.classes.CLASS_GROUPS``), shared with ``viz``.
+#: RGB (0-255) of every class group (``cattraj.classes.CLASS_GROUPS``) and of the grid's layers: the same values as ``viz.style`` (which ``cattraj`` may not import), so that Foxglove and
+#: the Rerun views agree; ``tests/test_scene_plot.py`` checks that the two stay equal.
 CLASS_COLORS: dict[str, tuple[int, int, int]] = {
-    "car": (0, 114, 178),
-    "truck": (230, 159, 0),
-    "bus": (213, 94, 0),
-    "motorcycle": (204, 121, 167),
-    "bicycle": (0, 158, 115),
-    "pedestrian": (200, 0, 120),
-    "static": (128, 128, 128),
-    "other": (60, 60, 60),
+    "car": (52, 152, 219),
+    "truck": (155, 89, 182),
+    "bus": (230, 126, 34),
+    "motorcycle": (26, 188, 156),
+    "bicycle": (46, 204, 113),
+    "pedestrian": (241, 196, 15),
+    "static": (149, 165, 166),
+    "other": (189, 195, 199),
 }
-EGO_COLOR: tuple[int, int, int] = (220, 30, 30)
 #: RGB of the map layers in the ``/map`` grid, painted in this order (later ones on top).
 GRID_LAYER_COLORS: dict[str, tuple[int, int, int]] = {
-    "drivable_area": (110, 110, 110),
-    "walkway": (70, 130, 200),
-    "ped_crossing": (235, 225, 120),
+    "drivable_area": (90, 90, 90),
+    "walkway": (60, 80, 140),
+    "ped_crossing": (150, 150, 170),
 }
 #: The ``/map`` grid is max-pooled by the smallest integer factor that keeps it at or under this
 #: many cells (4 MiB of RGBA), so that it fits one 1-4 MiB chunk.
