@@ -1,9 +1,9 @@
 """A torch ``Dataset`` of agent-centric samples over a folder of scene logs (``*.mcap``).
 
-Indexing reads each log once: with a split, its header first decides whether the scene can hold
-targets (split membership, prediction tokens); only then are its annotations read and the targets
-chosen (:func:`cattraj.targets.select_targets`). The index kept in memory is two small int arrays
-(log number, annotation index per target) plus the log paths; no Scene is kept.
+Indexing reads each log once (its header and annotations; :func:`cattraj.targets.select_targets`
+needs both: split membership, prediction tokens, classes and futures). The index kept in memory is
+two small int arrays (log number, annotation index per target) plus the log paths; besides it only
+the last ``max_open_scenes`` Scenes read stay open, never the whole dataset.
 
 Items are built lazily: each process (the main one, or each DataLoader worker) opens logs on demand
 and keeps a small LRU of open Scenes; the object pickles small (paths, int arrays, the sample
@@ -30,7 +30,7 @@ import numpy as np
 from torch.utils.data import Dataset
 
 from cattraj.errors import CattrajError
-from cattraj.logformat import read_header, read_scene
+from cattraj.logformat import read_scene
 from cattraj.samples import Sample, SampleBuilder, SampleConfig
 from cattraj.scene import Scene
 from cattraj.targets import check_mode, check_split, select_targets
@@ -89,14 +89,19 @@ class LogDataset(Dataset):
         hashes: list[str] = []
         log_ids: list[np.ndarray] = []
         anns: list[np.ndarray] = []
+        self._open: OrderedDict[int, Scene] = OrderedDict()
         for path in paths:
-            if split is not None:  # the header alone can rule the log out
-                header = read_header(path)
-                if split not in header.splits or (targets == "split" and not header.prediction_tokens):
-                    continue
-            chosen = select_targets(read_scene(path), targets, split)
+            # One read per log. ``read_header`` would decide split membership alone, but it costs
+            # ~80% of ``read_scene`` (it decodes the map layers), so reading the scene is cheaper
+            # overall unless most logs of the folder are outside the split.
+            scene = read_scene(path)
+            chosen = select_targets(scene, targets, split)
             if not chosen:
                 continue
+            # Keep the last few scenes open: iterating soon after (or in forked workers) re-reads none.
+            self._open[len(log_paths)] = scene
+            while len(self._open) > self.max_open_scenes:
+                self._open.popitem(last=False)
             log_ids.append(np.full(len(chosen), len(log_paths), dtype=np.int32))
             anns.append(np.asarray(chosen, dtype=np.int32))
             log_paths.append(str(path))
@@ -112,7 +117,6 @@ class LogDataset(Dataset):
         if use_cache:
             self.raster_cache_dir.mkdir(parents=True, exist_ok=True)
         self._spec_key = _spec_key(self.builder.config.raster_spec) if use_cache else ""
-        self._open: OrderedDict[int, Scene] = OrderedDict()
 
     collate_fn = staticmethod(SampleBuilder.collate)
 

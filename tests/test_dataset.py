@@ -138,10 +138,10 @@ def test_split_union_equals_devkit(synth_logs, synth_root) -> None:
 
     from cattraj.dataset import LogDataset
 
-    for split in ("mini_train", "mini_val"):
+    for split, workers in (("mini_train", 2), ("mini_val", 0)):
         ref = get_prediction_challenge_split(split, dataroot=str(synth_root))
         ds = LogDataset(synth_logs, "split", split)
-        loader = DataLoader(ds, batch_size=8, num_workers=2, collate_fn=ds.collate_fn)
+        loader = DataLoader(ds, batch_size=32, num_workers=workers, collate_fn=ds.collate_fn)
         toks = [t for batch in loader for t in _tokens(batch)]
         assert len(ref) > 0
         assert sorted(toks) == sorted(ref), split
