@@ -242,12 +242,11 @@ class _World:
     # -- kinematics ---------------------------------------------------------------------------
     def place(self, v: _Veh) -> None:
         x, y, yaw = self.lanes[v.lane].path.pose(v.s)
-        lat, dyaw = v.kerb_off if self.lanes[v.lane].kind == "lane" else 0.0, 0.0
-        if v.lc_from >= 0:
-            u = v.lc_t / v.lc_dur
+        lat, dyaw = v.kerb_off, 0.0
+        if v.lc_from >= 0:  # lane change by distance: lateral motion only while moving
+            u = (v.s - v.lc_t) / v.lc_dur
             lat += v.lc_d0 * (1.0 - _smooth(u))
-            dlat = -v.lc_d0 * _smooth_d(u) / v.lc_dur
-            dyaw = math.atan2(dlat, max(v.v, 1.0))
+            dyaw = math.atan(-v.lc_d0 * _smooth_d(u) / v.lc_dur)
         v.x, v.y, v.yaw = x - lat * math.sin(yaw), y + lat * math.cos(yaw), yaw + dyaw
 
     def place_ped(self, p: _Ped) -> None:
@@ -263,7 +262,8 @@ class _World:
         hx, hy = (x1 - x0) / seg, (y1 - y0) / seg
         if not p.fwd:
             hx, hy = -hx, -hy
-        lat = p.lat * (1.4 if e.crossing >= 0 else 1.0)
+        # lateral place in the walkway, faded to 0 at the graph nodes so corners do not jump
+        lat = p.lat * (1.4 if e.crossing >= 0 else 1.0) * min(1.0, dd / 2.0, (L - dd) / 2.0)
         p.x = float(x0 + u * (x1 - x0) - lat * hy)
         p.y = float(y0 + u * (y1 - y0) + lat * hx)
         if p.v > 0.05 or p.yaw == 0.0:
@@ -408,7 +408,7 @@ class _World:
         ln = self.lanes[v.lane]
         if ln.kind != "lane" or v.lc_from >= 0 or v.bike or len(ln.siblings) < 2:
             return
-        if v.s < 3.0 or ln.length - v.s < 30.0:
+        if v.s < 3.0 or ln.length - v.s < 30.0 or v.v < 3.0:
             return
         target_conn = v.route[0] if v.route else -1
         want = -1
@@ -433,8 +433,8 @@ class _World:
                             break
         if want < 0:
             return
-        dur = float(self.rng.uniform(3.0, 4.5))
-        if ln.length - v.s < v.v * dur + 12.0:
+        dist = max(v.v, 4.0) * float(self.rng.uniform(3.0, 4.5))  # lane-change length (m)
+        if ln.length - v.s < dist + 12.0:
             if target_conn >= 0 and self.lanes[target_conn].pred[0] != v.lane and ln.length - v.s < 30.0:
                 v.route = [c for c in ln.succ[:1]]  # too late: take a move from this lane
                 self.extend_route(v)
@@ -445,7 +445,7 @@ class _World:
                 return
         x0, y0, yaw = self.lanes[want].path.pose(v.s)
         d0 = -(v.x - x0) * math.sin(yaw) + (v.y - y0) * math.cos(yaw)  # old lane's offset, target left-normal
-        v.lc_from, v.lc_t, v.lc_dur, v.lc_d0 = v.lane, 0.0, dur, d0 - v.kerb_off
+        v.lc_from, v.lc_t, v.lc_dur, v.lc_d0 = v.lane, v.s, dist, d0 - v.kerb_off
         v.lane = want
 
     def step_vehicles(self) -> None:
@@ -466,10 +466,8 @@ class _World:
             if v.dwell is not None and v.dwell[0] == v.lane and v.v < 0.3 and abs(v.s - v.dwell[1]) < 4.0 + v.l / 2:
                 left = v.dwell[2] - DT
                 v.dwell = None if left <= 0 else (v.dwell[0], v.dwell[1], left)
-            if v.lc_from >= 0:
-                v.lc_t += DT
-                if v.lc_t >= v.lc_dur:
-                    v.lc_from = -1
+            if v.lc_from >= 0 and v.s - v.lc_t >= v.lc_dur:
+                v.lc_from = -1
             while v.s > self.lanes[v.lane].length:
                 nxt = v.route[0] if v.route else -1
                 if nxt < 0 or (self.lanes[nxt].kind == "lane_connector" and self.lanes[nxt].pred[0] != v.lane):
