@@ -207,3 +207,91 @@ def test_aggregate_refuses_empty_and_mismatched():
         compute_sample_metrics(straight_gt()[:, None], [[1.0]], straight_gt(), [], ["a"], ["b"], ["car"])
     s = compute_sample_metrics(straight_gt()[:, None], [[1.0]], straight_gt(), [road_map()], ["a"], ["b"], ["car"])
     assert aggregate(s).metrics["MinADEK_1"] == 0.0
+
+
+# --------------------------------------------------------------------------- devkit parity on the synthetic dataset
+
+def _random_predictions(gts: list[np.ndarray], rng: np.random.Generator) -> tuple[list, list]:
+    """Perturbed ground truths: several modes, ties, parked and far-off modes, ragged and common M."""
+    trajs, probs = [], []
+    for n, gt in enumerate(gts):
+        m = 10 if n % 3 else int(rng.choice([1, 2, 3, 5, 12, 25]))
+        scale = rng.choice([0.05, 0.4, 1.2, 3.0, 25.0], size=(m, 1, 1))
+        modes = gt[None] + rng.normal(0.0, 1.0, (m, len(gt), 2)) * scale
+        modes += rng.normal(0.0, 1.0, (m, 1, 2)) * rng.choice([0.0, 1.0, 6.0], size=(m, 1, 1))  # offsets
+        modes[rng.random(m) < 0.1] = gt[0]  # parked: a single unique point
+        if n % 4 == 0:
+            p = rng.integers(1, 4, m).astype(np.float64)  # many exact ties
+        else:
+            p = rng.dirichlet(np.ones(m))
+        trajs.append(modes)
+        probs.append(p / p.sum())
+    return trajs, probs
+
+
+def test_ground_truth_equals_devkit_future(synth_scenes, predict_helper):
+    from cattraj.metrics.ground_truth import future_positions
+
+    checked = 0
+    for scene in synth_scenes:
+        for a in range(scene.num_annotations):
+            inst = scene.instance_tokens[scene.ann_instance[a]]
+            samp = scene.sample_tokens[scene.ann_sample[a]]
+            theirs = predict_helper.get_future_for_agent(inst, samp, 6, in_agent_frame=False)
+            ours = future_positions(scene, a)
+            assert ours.shape == (len(theirs), 2)
+            if len(theirs):
+                np.testing.assert_array_equal(ours, theirs)
+            checked += 1
+    assert checked > 100
+
+
+def test_metrics_equal_devkit_compute_metrics(synth_scenes, predict_helper, devkit_metric_config):
+    from nuscenes.eval.prediction.compute_metrics import compute_metrics
+    from nuscenes.eval.prediction.data_classes import Prediction
+    from nuscenes.eval.prediction.metrics import flatten_metrics
+
+    from cattraj.classes import class_of_category
+    from cattraj.metrics.ground_truth import future_for_token
+
+    insts, samps, classes, gts, maps = [], [], [], [], []
+    for scene in synth_scenes:
+        for token in scene.prediction_tokens[::2]:  # every other token: the splines cost ~1 ms a mode
+            inst, samp = token.split("_")
+            insts.append(inst)
+            samps.append(samp)
+            classes.append(class_of_category(scene.instance_categories[scene.instance_tokens.index(inst)]))
+            gts.append(future_for_token(scene, inst, samp))
+            maps.append(scene.map)
+    assert len(insts) >= 20 and all(g.shape == (T, 2) for g in gts)
+    trajs, probs = _random_predictions(gts, np.random.default_rng(2024))
+
+    report = evaluate(trajs, probs, gts, maps, insts, samps, classes)
+    records = submission_records(insts, samps, trajs, probs)
+    theirs = flatten_metrics(compute_metrics(records, predict_helper, devkit_metric_config),
+                             devkit_metric_config.metrics)
+    assert set(theirs) == set(report.metrics)
+    for key, value in report.metrics.items():
+        if key == "OffRoadRate":
+            assert value == theirs[key][0]
+        else:
+            assert value == pytest.approx(theirs[key], abs=1e-9), key
+    # The data must exercise what is compared: misses, hits and off-road modes both ways.
+    assert 0 < report.metrics["MissRateTopK_2_1"] < 1 and 0 < report.metrics["OffRoadRate"] < 1
+    assert report.metrics["MissRateTopK_2_10"] < report.metrics["MissRateTopK_2_1"]
+
+    # Per target, against the devkit's metric objects: the records and the per-class means.
+    by_name = {m.name: m for m in devkit_metric_config.metrics}
+    s = report.samples
+    for i, rec in enumerate(records):
+        pred = Prediction.deserialize(rec)
+        gt = predict_helper.get_future_for_agent(rec["instance"], rec["sample"], 6, in_agent_frame=False)
+        np.testing.assert_allclose(s.min_ade[i], by_name["MinADEK"](gt, pred)[0], rtol=0, atol=1e-9)
+        np.testing.assert_allclose(s.min_fde[i], by_name["MinFDEK"](gt, pred)[0], rtol=0, atol=1e-9)
+        np.testing.assert_array_equal(s.miss[i], by_name["MissRateTopK_2"](gt, pred)[0])
+        if i % 3 == 0:  # the aggregate above already covers every target's off-road exactly
+            assert s.offroad[i] == by_name["OffRoadRate"](gt, pred)[0]
+    for cls, values in report.per_class.items():
+        idx = [i for i, c in enumerate(classes) if c == cls]
+        assert values["MinADEK_5"] == pytest.approx(float(np.mean(s.min_ade[idx, 1])), abs=1e-12)
+        assert values["OffRoadRate"] == pytest.approx(float(np.mean(s.offroad[idx])), abs=1e-12)

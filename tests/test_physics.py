@@ -92,3 +92,70 @@ def test_registry():
         load_predictor("nope")
     with pytest.raises(ValueError, match="already registered"):
         register_predictor("cv", lambda device: ConstantVelocityHeading(device))
+
+
+# --------------------------------------------------------------------------- devkit parity on the synthetic dataset
+
+def _split_batches(synth_scenes):
+    """Batches of every split token of the synthetic dataset: as collated (float32) and in float64."""
+    from dataclasses import replace
+
+    from cattraj.samples import SampleBuilder, SampleConfig
+    from cattraj.targets import split_targets
+
+    builder = SampleBuilder(SampleConfig(raster_spec=None))
+    samples = [builder.build(scene, a) for scene in synth_scenes for a in split_targets(scene)]
+    b32 = builder.collate(samples)
+    b64 = replace(b32, target_hist=torch.from_numpy(np.stack([s.target_hist for s in samples])),
+                  future=torch.from_numpy(np.stack([s.future for s in samples])))
+    return b32, b64
+
+
+def test_cv_equals_devkit_on_split_tokens(synth_scenes, predict_helper):
+    from nuscenes.prediction.models import physics as dk
+
+    b32, b64 = _split_batches(synth_scenes)
+    assert len(b64) >= 20
+    baseline = dk.ConstantVelocityHeading(6, predict_helper)
+    theirs = np.stack([baseline(f"{i}_{s}").prediction for i, s in zip(b64.instance_tokens, b64.sample_tokens)])
+    predictor = load_predictor("cv")
+    ours64 = local_to_global(predictor.predict(b64).trajectories.numpy(), b64.origin, b64.yaw)
+    np.testing.assert_allclose(ours64, theirs, rtol=0, atol=1e-6)
+    # The collated float32 batch rounds speeds and outputs to float32: a few micrometres at 60 m.
+    ours32 = local_to_global(predictor.predict(b32).trajectories.numpy(), b32.origin, b32.yaw)
+    np.testing.assert_allclose(ours32, theirs, rtol=0, atol=1e-4)
+    moved = np.linalg.norm(theirs[:, 0, -1] - b64.origin, axis=-1)
+    assert (moved > 1.0).mean() > 0.5  # the tokens really move, so the comparison means something
+
+
+def test_oracle_equals_devkit_on_split_tokens(synth_scenes, predict_helper):
+    """All four sub-models equal the devkit's on every token; the choice equals the devkit's except on
+    exact ties (two sub-models within 1e-9 m of Frobenius norm from the ground truth, e.g. constant
+    speed and yaw rate vs constant velocity at zero yaw rate), where rounding in the devkit's global
+    frame vs our target frame decides and either choice is the oracle's answer."""
+    from nuscenes.prediction.models import physics as dk
+
+    funs = [dk._constant_acceleration_and_heading, dk._constant_magnitude_accel_and_yaw_rate,
+            dk._constant_speed_and_yaw_rate, dk._constant_velocity_heading_from_kinematics]
+    b32, b64 = _split_batches(synth_scenes)
+    tokens = list(zip(b64.instance_tokens, b64.sample_tokens))
+    kin = b64.target_hist[:, -1, 2:5].numpy()
+    ours_all = local_to_global(physics_trajectories(kin), b64.origin, b64.yaw)
+    theirs_all = np.stack([[f(dk._kinematics_from_tokens(predict_helper, i, s), 6, 2) for f in funs]
+                           for i, s in tokens])
+    np.testing.assert_allclose(ours_all, theirs_all, rtol=0, atol=1e-6)
+
+    oracle = dk.PhysicsOracle(6, predict_helper)
+    theirs = np.stack([oracle(f"{i}_{s}").prediction[0] for i, s in tokens])
+    gts = np.stack([predict_helper.get_future_for_agent(i, s, 6, in_agent_frame=False) for i, s in tokens])
+    for batch, atol in ((b64, 1e-6), (b32, 1e-4)):
+        ours = local_to_global(load_predictor("oracle").predict(batch).trajectories.numpy(), batch.origin,
+                               batch.yaw)[:, 0]
+        differ = np.abs(ours - theirs).max(axis=(-2, -1)) > atol
+        norm = lambda t: np.linalg.norm(t - gts, axis=(-2, -1))  # noqa: E731 - Frobenius per token
+        tie_gap = np.abs(norm(ours) - norm(theirs))[differ]
+        assert np.all(tie_gap <= (1e-9 if batch is b64 else 1e-4)), tie_gap
+        assert differ.mean() < 0.05, f"{differ.sum()} of {len(differ)} tokens differ"
+    # The oracle really chooses among models on this data (not always the same one).
+    picks = {int(np.argmin(np.linalg.norm(theirs_all[n] - gts[n], axis=(-2, -1)))) for n in range(len(tokens))}
+    assert len(picks) >= 2

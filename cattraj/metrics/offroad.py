@@ -52,11 +52,7 @@ def interpolate_path(mode: np.ndarray, number_of_points: int = NUM_SPLINE_POINTS
                                     dtype=np.float64))
     if unique.shape[0] <= 3:
         return unique[:, 0], unique[:, 1]
-    with warnings.catch_warnings():
-        # FITPACK warns when it cannot reach fp == s in 20 iterations; the devkit gets the same
-        # (still valid) spline and the same warning. Silenced: it says nothing about the input.
-        warnings.simplefilter("ignore", RuntimeWarning)
-        tck, _ = interpolate.splprep([unique[:, 0], unique[:, 1]], k=3, s=0.1)
+    tck, _ = interpolate.splprep([unique[:, 0], unique[:, 1]], k=3, s=0.1)
     x, y = interpolate.splev(np.linspace(0, 1, number_of_points), tck)
     return np.asarray(x), np.asarray(y)
 
@@ -91,8 +87,12 @@ def offroad_modes(trajectories: np.ndarray, layers: MapLayers) -> np.ndarray:
     col0, row0 = layers.origin_px
     crop_rows, crop_cols = mask.shape
     out = np.zeros(len(trajectories), dtype=bool)
-    for m, mode in enumerate(np.asarray(trajectories, dtype=np.float64)):
-        x, y = interpolate_path(mode)
+    with warnings.catch_warnings():
+        # FITPACK warns when it cannot reach fp == s in 20 iterations; the devkit gets the same
+        # (still valid) spline and the same warning. Silenced: it says nothing about the input.
+        warnings.simplefilter("ignore", RuntimeWarning)
+        paths = [interpolate_path(mode) for mode in np.asarray(trajectories, dtype=np.float64)]
+    for m, (x, y) in enumerate(paths):
         rows = (y * PIXELS_PER_METRE).astype(np.int64)
         cols = (x * PIXELS_PER_METRE).astype(np.int64)
         if rows.min() < 0 or rows.max() >= max_row or cols.min() < 0 or cols.max() >= max_col:
