@@ -1,8 +1,8 @@
-"""The JSON side of the cattraj log format: channel schemas and the checked decoding of messages.
+"""The names and JSON side of the cattraj log format: version, topics, metadata and attachment
+names, channel schemas, and the field checks used to decode messages.
 
-This module turns the per-sample parts of a :class:`cattraj.scene.Scene` into JSON messages and
-back, checking every field it reads. It knows nothing of MCAP containers
-(``cattraj.logformat_container``) or viewer topics (``cattraj.logformat_viewer``).
+It knows nothing of MCAP containers (``cattraj.logformat_container``) or viewer topics
+(``cattraj.logformat_viewer``); ``docs/log-format.md`` is the specification.
 
 Floats are written with Python's ``repr`` (what :func:`json.dumps` does), which round-trips every
 finite float64 bit-exactly; NaN and infinities are refused at write time.
@@ -18,6 +18,7 @@ Known laxity: numpy coerces a JSON ``true`` mixed into a number array to 1; that
 from __future__ import annotations
 
 import json
+import re
 from typing import Any
 
 import numpy as np
@@ -103,6 +104,42 @@ ANNOTATIONS_SCHEMA: dict[str, Any] = {
 
 #: The required fields of one annotation record (``ANNOTATIONS_SCHEMA`` items), in record order.
 ANNOTATION_FIELDS: tuple[str, ...] = tuple(_ANNOTATION_ITEM["required"])
+
+
+# ----------------------------------------------------------------------------------------------
+# Names of the format: version, topics, metadata records, attachments.
+
+#: The version this code writes. Readers refuse every version not in :data:`SUPPORTED_VERSIONS`;
+#: any change to a topic, field, unit, record or attachment needs a new version.
+LOG_FORMAT_VERSION: str = "1.0"
+SUPPORTED_VERSIONS: tuple[str, ...] = ("1.0",)
+#: The MCAP header's ``library`` string: fixed, so that files are byte-identical across runs.
+LIBRARY: str = "cattraj-logformat"
+
+TOPIC_SAMPLE = "/nusc/sample"
+TOPIC_EGO = "/nusc/ego"
+TOPIC_ANNOTATIONS = "/nusc/annotations"
+META_SCENE = "cattraj.scene"
+META_SPLITS = "cattraj.splits"
+META_PREDICTION = "cattraj.prediction"
+META_PROVENANCE = "cattraj.provenance"
+ATT_MAP_META = "map/meta.json"
+ATT_LANES = "map/lanes.json"
+ATT_INSTANCES = "scene/instances.json"
+#: One 1-bit PNG per map layer, e.g. ``map/drivable_area.png``.
+MASK_ATT = "map/{}.png"
+#: What a map layer name may look like (it becomes part of an attachment name).
+LAYER_NAME = re.compile(r"^[a-z0-9_]+$")
+LANE_KINDS = ("lane", "lane_connector")
+
+#: JSON topic -> (schema name, schema).
+JSON_TOPICS: dict[str, tuple[str, dict[str, Any]]] = {
+    TOPIC_SAMPLE: (SAMPLE_SCHEMA_NAME, SAMPLE_SCHEMA),
+    TOPIC_EGO: (EGO_SCHEMA_NAME, EGO_SCHEMA),
+    TOPIC_ANNOTATIONS: (ANNOTATIONS_SCHEMA_NAME, ANNOTATIONS_SCHEMA),
+}
+#: The three JSON topics every sample has one message on, in the order they are written.
+MODEL_TOPICS = (TOPIC_SAMPLE, TOPIC_EGO, TOPIC_ANNOTATIONS)
 
 
 def dumps(obj: Any) -> bytes:

@@ -904,3 +904,13 @@ def test_copy_of_log_elsewhere_reads_the_same(tmp_path: Path, log: Path, scene: 
     other.mkdir()
     q = Path(shutil.copy(log, other / "renamed.mcap"))
     assert lf.scene_differences(scene, lf.read_scene(q)) == []
+
+
+def test_written_file_honours_the_umask(tmp_path: Path, scene: Scene) -> None:
+    old = os.umask(0o022)
+    try:
+        p = tmp_path / "perm.mcap"
+        lf.write_scene(scene, p)
+    finally:
+        os.umask(old)
+    assert p.stat().st_mode & 0o777 == 0o644
