@@ -21,7 +21,7 @@ import dataclasses
 import hashlib
 import json
 import os
-import tempfile
+import uuid
 from collections import OrderedDict
 from pathlib import Path
 from typing import Any
@@ -170,12 +170,14 @@ class LogDataset(Dataset):
             except (OSError, ValueError, EOFError):
                 pass  # an unreadable cache entry is rendered again and replaced below
         raster = self.builder.render_raster(scene, ann)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=".tmp", dir=path.parent)
+        # A unique temporary name in the same folder, opened with "x" (honours the umask, unlike
+        # mkstemp's 0600), then an atomic rename: readers never see a partial file.
+        tmp = path.with_name(f".{path.stem}.{os.getpid()}.{uuid.uuid4().hex}.tmp")
         try:
-            with os.fdopen(fd, "wb") as f:
+            with open(tmp, "xb") as f:
                 np.save(f, raster, allow_pickle=False)
             os.replace(tmp, path)
         except BaseException:
-            Path(tmp).unlink(missing_ok=True)
+            tmp.unlink(missing_ok=True)
             raise
         return raster
