@@ -42,7 +42,7 @@ def synth(
     version: str = typer.Option("v1.0-mini", "--version", help="Version folder name."),
     splits: Optional[str] = typer.Option(
         None, "--splits", help="Comma-separated split names to draw scene names from "
-        "(default: mini_train,mini_val for v1.0-mini, train,val otherwise)."),
+        "(default: mini_train,mini_val for v1.0-mini, train,train_val,val otherwise)."),
     samples: int = typer.Option(40, "--samples", help="Samples (keyframes at 2 Hz) per scene."),
     overwrite: bool = typer.Option(False, "--overwrite", help="Replace an existing dataset."),
 ) -> None:

@@ -19,7 +19,7 @@ import pytest
 from cattraj.classes import NUSCENES_CATEGORIES, class_of_category
 from cattraj.errors import CattrajError
 from converters.splits import PREDICTION_SPLIT_NAMES, scene_splits
-from converters.synth import generate_dataset, plan_scenes
+from converters.synth import default_splits, generate_dataset, plan_scenes
 from converters.synth.mapjson import CANVAS_EDGE, LIST_LAYERS, LOCATIONS
 
 VERSION = "v1.0-mini"
@@ -301,7 +301,10 @@ def test_plan_spreads_scenes_over_splits() -> None:
     assert Counter(s for _, s in plan) == {"train": 8, "val": 2}
     assert [n for n, s in plan if s == "val"] == list(scene_splits()["val"][:2])
     assert Counter(s for _, s in plan_scenes(2, ["mini_train", "mini_val"])) == {"mini_train": 1, "mini_val": 1}
-    assert len(plan_scenes(850, ["train", "train_val", "val"])) == 850
+    full = plan_scenes(850, default_splits("v1.0-trainval"))
+    assert len({n for n, _ in full}) == 850 and Counter(s for _, s in full) == {"train": 500, "train_val": 200,
+                                                                               "val": 150}
+    assert default_splits("v1.0-mini") == ("mini_train", "mini_val")
 
 
 @pytest.mark.parametrize("kwargs, message", [

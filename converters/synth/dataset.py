@@ -59,8 +59,12 @@ class SynthSummary:
 
 
 def default_splits(version: str) -> tuple[str, ...]:
-    """``mini_train, mini_val`` for a ``*-mini`` version, ``train, val`` otherwise."""
-    return ("mini_train", "mini_val") if version.endswith("-mini") else ("train", "val")
+    """``mini_train, mini_val`` for a ``*-mini`` version, else ``train, train_val, val``.
+
+    The latter are the devkit's 700 train scenes (cut 500 / 200 by the prediction challenge) plus
+    its 150 val scenes: the 850 names of v1.0-trainval, so a full-size world fits.
+    """
+    return ("mini_train", "mini_val") if version.endswith("-mini") else ("train", "train_val", "val")
 
 
 def plan_scenes(scenes: int, splits: Sequence[str]) -> list[tuple[str, str]]:
