@@ -128,6 +128,17 @@ def replay_cmd(
                port=port, jsonl=jsonl, metrics_out=metrics_out, batch_size=batch_size, run_name=run_name)
 
 
+@app.command("models")
+def models_cmd() -> None:
+    """List the registered models (names for ``model.arch`` in a config)."""
+    from cattraj.models.registry import list_models
+
+    rows = list_models()
+    width = max(len(name) for name, _ in rows)
+    for name, description in rows:
+        typer.echo(f"{name:<{width}}  {description}")
+
+
 def main() -> None:
     """Console-script entry point."""
     try:
