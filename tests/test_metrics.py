@@ -295,3 +295,19 @@ def test_metrics_equal_devkit_compute_metrics(synth_scenes, predict_helper, devk
         idx = [i for i, c in enumerate(classes) if c == cls]
         assert values["MinADEK_5"] == pytest.approx(float(np.mean(s.min_ade[idx, 1])), abs=1e-12)
         assert values["OffRoadRate"] == pytest.approx(float(np.mean(s.offroad[idx])), abs=1e-12)
+
+
+def test_global_predictions_from_a_predictor_output():
+    import torch
+
+    from cattraj.batch import PredictionOutput
+    from cattraj.metrics.submission import global_predictions
+
+    local = torch.tensor([[[[1.0, 0.0], [2.0, 1.0]]]], dtype=torch.float32)  # (1, 1, 2, 2)
+    batch = type("B", (), {"origin": np.array([[10.0, 20.0]]), "yaw": np.array([np.pi / 2]),
+                           "__len__": lambda self: 1})()
+    traj, probs = global_predictions(PredictionOutput(local, torch.ones((1, 1))), batch)
+    np.testing.assert_allclose(traj, [[[[10.0, 21.0], [9.0, 22.0]]]], atol=1e-12)
+    assert traj.dtype == np.float64 and probs.tolist() == [[1.0]]
+    with pytest.raises(CattrajError, match="expected"):
+        global_predictions(PredictionOutput(local[0], torch.ones((1, 1))), batch)

@@ -11,7 +11,9 @@ from collections.abc import Iterable, Mapping, Sequence
 from typing import Any
 
 import numpy as np
+import torch
 
+from cattraj.batch import Batch, PredictionOutput, local_to_global
 from cattraj.config import MAX_MODES
 from cattraj.errors import CattrajError
 
@@ -85,3 +87,14 @@ def parse_submission(records: Iterable[Mapping[str, Any]], horizon: int | None =
                                    horizon)
         out.append((rec["instance"], rec["sample"], t, p))
     return out
+
+
+def global_predictions(output: PredictionOutput, batch: Batch) -> tuple[np.ndarray, np.ndarray]:
+    """A predictor's output turned into submission arrays: ``(B, K, T, 2)`` float64 **global frame**
+    (through ``batch.origin`` / ``batch.yaw``) and ``(B, K)`` float64 probabilities."""
+    traj = output.trajectories.detach().cpu().to(torch.float64).numpy()
+    probs = output.probabilities.detach().cpu().to(torch.float64).numpy()
+    if traj.ndim != 4 or traj.shape[0] != len(batch) or probs.shape != traj.shape[:2]:
+        raise CattrajError(f"predictor output has trajectories {tuple(traj.shape)} and probabilities "
+                           f"{tuple(probs.shape)} for a batch of {len(batch)}; expected (B, K, T, 2) and (B, K)")
+    return local_to_global(traj, np.asarray(batch.origin, np.float64), np.asarray(batch.yaw, np.float64)), probs
