@@ -191,8 +191,15 @@ def _str_field(rec: dict, table: str, name: str, i: int) -> str:
     return val
 
 
+_NUM_TYPES = frozenset((int, float))
+
+
 def _vec(rec: dict, table: str, name: str, n: int, i: int) -> tuple[float, ...]:
     """A list of ``n`` finite numbers (e.g. translation, rotation, size)."""
+    val = rec.get(name)
+    # Fast path (C-level checks): a list of n ints/floats whose sum is finite.
+    if type(val) is list and len(val) == n and set(map(type, val)) <= _NUM_TYPES and math.isfinite(sum(val)):
+        return tuple(val)
     val = _field(rec, table, name, i)
     tok = rec.get("token", f"#{i}")
     if not isinstance(val, list) or len(val) != n or not all(
@@ -201,7 +208,7 @@ def _vec(rec: dict, table: str, name: str, n: int, i: int) -> tuple[float, ...]:
                            f"got {val!r}")
     if not all(math.isfinite(v) for v in val):
         raise CattrajError(f"{table}.json: record {tok} field '{name}' has a non-finite value {val!r}")
-    return tuple(float(v) for v in val)
+    return tuple(float(v) for v in val)  # finite values whose sum overflowed
 
 
 def _int_field(rec: dict, table: str, name: str, i: int, default: int | None = None) -> int:
