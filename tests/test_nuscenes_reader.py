@@ -338,3 +338,15 @@ def test_cli_exits_2_with_one_line_per_bad_input(tmp_path):
     cmd = [str(exe)] if exe.exists() else [sys.executable, "-c", "from cattraj.cli import main; main()"]
     res = subprocess.run(cmd + cases[0][0], capture_output=True, text=True, cwd=ROOT, timeout=120)
     assert res.returncode == 2 and res.stderr.startswith("error: ") and len(res.stderr.strip().splitlines()) == 1
+
+
+def test_bad_run_arguments(tmp_path):
+    root = write_dataset(tmp_path / "ns")
+    with pytest.raises(CattrajError, match="--jobs"):
+        run_convert(dataroot=root, version=V, out=tmp_path / "o", split=None, scenes=[], jobs=0,
+                    overwrite=False, progress=False)
+    (tmp_path / "file").write_text("x")
+    with pytest.raises(CattrajError, match="not a folder"):
+        run_convert(dataroot=root, version=V, out=tmp_path / "file", split=None, scenes=[], jobs=1,
+                    overwrite=False, progress=False)
+    assert not (tmp_path / "o").exists()
