@@ -253,7 +253,7 @@ def iter_samples(path: Path) -> Iterator[SampleRecord]:
     if not is_finished(data):
         yield from walk_samples(data, path, None)
         raise CattrajError(f"{path}: truncated MCAP: the file ends without its footer")
-    header, _ = verified_header(data, path)
+    header, _ = verified_header(data, path, decode_map=False)
     n = 0
     for rec in walk_samples(data, path, header.token):
         n += 1

@@ -221,7 +221,8 @@ def _decode_map(atts: dict[str, bytes], n_lanes: int, path: Path) -> MapLayers:
                      lanes=tuple(lanes), canvas_edge=(float(edge[0]), float(edge[1])))
 
 
-def _parse_header(metas: dict[str, dict[str, str]], atts: dict[str, bytes], path: Path) -> LogHeader:
+def _parse_header(metas: dict[str, dict[str, str]], atts: dict[str, bytes], path: Path,
+                  decode_map: bool = True) -> LogHeader:
     scene_meta = metas.get(META_SCENE)
     if scene_meta is None:
         raise CattrajError(f"{path}: not a cattraj log: no '{META_SCENE}' metadata record")
@@ -254,7 +255,8 @@ def _parse_header(metas: dict[str, dict[str, str]], atts: dict[str, bytes], path
         end_time_us=ints["end_time_us"], instance_tokens=inst_tokens, instance_categories=inst_cats,
         splits=_json_meta(metas, META_SPLITS, "splits", path),
         prediction_tokens=_json_meta(metas, META_PREDICTION, "tokens", path),
-        provenance=dict(metas[META_PROVENANCE]), map=_decode_map(atts, ints["num_lanes"], path))
+        provenance=dict(metas[META_PROVENANCE]),
+        map=_decode_map(atts, ints["num_lanes"], path) if decode_map else MapLayers(0.1, (0, 0), {}))
 
 
 def _add_meta(metas: dict[str, dict[str, str]], rec: Metadata, path: Path) -> None:
@@ -263,8 +265,12 @@ def _add_meta(metas: dict[str, dict[str, str]], rec: Metadata, path: Path) -> No
     metas[rec.name] = rec.metadata
 
 
-def verified_header(data: bytes, path: Path) -> tuple[LogHeader, Any]:
-    """Verify a complete log's bytes; return its header and MCAP summary."""
+def verified_header(data: bytes, path: Path, decode_map: bool = True) -> tuple[LogHeader, Any]:
+    """Verify a complete log's bytes; return its header and MCAP summary.
+
+    ``decode_map=False`` skips decoding the map attachments (the header's ``map`` is then empty):
+    for readers that only stream the samples.
+    """
     check_complete(data, path)
     summary, reader = read_summary(data, path)
     metas: dict[str, dict[str, str]] = {}
@@ -280,7 +286,7 @@ def verified_header(data: bytes, path: Path) -> tuple[LogHeader, Any]:
             atts[att.name] = att.data
     except _PARSE_ERRORS as ex:
         raise CattrajError(f"{path}: corrupt MCAP metadata or attachment ({type(ex).__name__}: {ex})") from None
-    return _parse_header(metas, atts, path), summary
+    return _parse_header(metas, atts, path, decode_map), summary
 
 
 

@@ -178,13 +178,15 @@ def map_grid(ts_us: int, layers: MapLayers) -> bytes | None:
     if not present:
         return None
     f = grid_factor(layers.shape)
-    rgba: np.ndarray | None = None
-    for name in present:
-        m = _pool(layers.masks[name], f).astype(bool)
-        if rgba is None:
-            rgba = np.zeros(m.shape + (4,), np.uint8)
-        rgba[m] = GRID_LAYER_COLORS[name] + (255,)
-    assert rgba is not None
+    # One bit per layer, then a palette lookup: later layers win, as if painted in order.
+    code = _pool(layers.masks[present[0]], f).copy()
+    for bit, name in enumerate(present[1:], start=1):
+        code |= _pool(layers.masks[name], f) << bit
+    palette = np.zeros((1 << len(present), 4), np.uint8)
+    for c in range(1, len(palette)):
+        top = max(b for b in range(len(present)) if c >> b & 1)
+        palette[c] = GRID_LAYER_COLORS[present[top]] + (255,)
+    rgba = palette[code]
     hp, wp = rgba.shape[:2]
     x0, y0 = layers.origin_xy
     cell = layers.resolution * f
