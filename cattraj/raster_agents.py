@@ -1,0 +1,164 @@
+"""Agent boxes with faded history, drawn the devkit's way on its canvas.
+
+Which boxes (the devkit's ``AgentBoxesWithFadedHistory`` with ``PredictHelper.get_past_for_sample``):
+every instance annotated at the sample, with its past annotations followed through ``ann_prev``
+while they are less than ``history_seconds + 0.15`` s older (sample timestamps) and at most
+``int(2 * history_seconds)`` of them; per instance the oldest box is drawn first and the current
+one last, instances in the sample's annotation order (so a later agent may cover the target).
+
+Where: as the devkit, on the target's canvas (global axes, the target at its centre): each box
+centre is snapped to its canvas pixel with ``int``, ``cv2.boxPoints`` gives the corners of length
+``size[1]`` along the heading and width ``size[0]``, the corners are truncated to integers and filled
+with ``cv2.fillPoly``. The rasterizer then warps the touched part of the canvas into the window with
+bilinear interpolation, as the devkit rotates its whole canvas (``cattraj.raster``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from cattraj.raster_colours import TARGET_COLOUR, category_colour, faded_colours
+from cattraj.raster_geometry import WindowGeometry
+from cattraj.scene import Scene
+
+#: The devkit's ``BUFFER`` of ``PredictHelper``: seconds added to the history window.
+TIME_BUFFER_S = 0.15
+
+
+@dataclass(frozen=True)
+class SampleBoxes:
+    """The boxes to draw at one sample, in the devkit's drawing order (``n`` boxes).
+
+    Attributes:
+        ann: ``(n,)`` annotation index of each box.
+        instance: ``(n,)`` instance index of each box.
+        xy: ``(n, 2)`` box centres, global frame, metres.
+        yaw: ``(n,)`` headings, radians, global frame.
+        size_wl: ``(n, 2)`` width and length, metres.
+        colour_other: per box, its RGB colour when its instance is not the target.
+        colour_target: per box, its RGB colour when it is (faded red).
+    """
+
+    ann: np.ndarray
+    instance: np.ndarray
+    xy: np.ndarray
+    yaw: np.ndarray
+    size_wl: np.ndarray
+    colour_other: tuple[tuple[int, int, int], ...]
+    colour_target: tuple[tuple[int, int, int], ...]
+
+    def __len__(self) -> int:
+        return len(self.ann)
+
+
+def history_chains(scene: Scene, sample_index: int, history_seconds: float) -> list[list[int]]:
+    """Per annotation of the sample (in order): its annotations to draw, oldest first, current last."""
+    current = scene.annotations_of_sample(sample_index)
+    if history_seconds <= 0:
+        return [[int(a)] for a in current]
+    limit = history_seconds + TIME_BUFFER_S
+    max_past = int(2 * history_seconds)
+    t0 = int(scene.timestamps_us[sample_index])
+    chains = []
+    for a in current:
+        past: list[int] = []
+        cur = int(a)
+        elapsed = 0.0
+        while elapsed <= limit and len(past) < max_past:
+            prev = int(scene.ann_prev[cur])
+            if prev < 0:
+                break
+            cur = prev
+            elapsed = abs(int(scene.timestamps_us[scene.ann_sample[cur]]) - t0) / 1e6
+            if elapsed < limit:
+                past.append(cur)
+        chains.append(past[::-1] + [int(a)])
+    return chains
+
+
+def sample_boxes(scene: Scene, sample_index: int, history_seconds: float) -> SampleBoxes:
+    """Every box drawn at ``sample_index`` (what the devkit draws for any target of that sample)."""
+    chains = history_chains(scene, sample_index, history_seconds)
+    anns = np.array([a for chain in chains for a in chain], dtype=np.int64)
+    other: list[tuple[int, int, int]] = []
+    target: list[tuple[int, int, int]] = []
+    for chain in chains:
+        category = scene.instance_categories[int(scene.ann_instance[chain[-1]])]
+        other.extend(faded_colours(category_colour(category), len(chain)))
+        target.extend(faded_colours(TARGET_COLOUR, len(chain)))
+    return SampleBoxes(
+        ann=anns, instance=scene.ann_instance[anns].astype(np.int64) if len(anns) else np.zeros(0, np.int64),
+        xy=scene.ann_translation[anns, :2] if len(anns) else np.zeros((0, 2)),
+        yaw=scene.ann_yaw[anns] if len(anns) else np.zeros(0),
+        size_wl=scene.ann_size[anns, :2] if len(anns) else np.zeros((0, 2)),
+        colour_other=tuple(other), colour_target=tuple(target))
+
+
+def canvas_corners(boxes: SampleBoxes, geom: WindowGeometry, target_xy: np.ndarray) -> np.ndarray:
+    """``(n, 4, 2)`` float64: the devkit's integer box corners on the target's canvas (``u``, ``v``).
+
+    Emulates ``cv2.boxPoints`` in float32 (the same operations in the same order) on the ``int``
+    snapped centre, then truncates like ``np.intp``.
+    """
+    res, half = geom.resolution, geom.half
+    dx = boxes.xy[:, 0] - target_xy[0]
+    dy = boxes.xy[:, 1] - target_xy[1]
+    row = np.trunc(half + (-dy / res)).astype(np.float32)
+    col = np.trunc(half + dx / res).astype(np.float32)
+    width = (boxes.size_wl[:, 0] / res).astype(np.float32)  # cv2's size.height
+    length = (boxes.size_wl[:, 1] / res).astype(np.float32)  # cv2's size.width
+    angle = (-boxes.yaw * 180 / np.pi) * np.pi / 180.0
+    b = np.cos(angle).astype(np.float32) * np.float32(0.5)
+    a = np.sin(angle).astype(np.float32) * np.float32(0.5)
+    two = np.float32(2)
+    p0x, p0y = col - a * width - b * length, row + b * width - a * length
+    p1x, p1y = col + a * width - b * length, row - b * width - a * length
+    pts = np.stack([np.stack([p0x, p0y], -1), np.stack([p1x, p1y], -1),
+                    np.stack([two * col - p0x, two * row - p0y], -1),
+                    np.stack([two * col - p1x, two * row - p1y], -1)], axis=1)
+    return np.trunc(pts).astype(np.float64)
+
+
+def draw_boxes(canvas: np.ndarray, boxes: SampleBoxes, geom: WindowGeometry, target_instance: int,
+               target_xy: np.ndarray, target_yaw: float) -> tuple[tuple[int, int, int, int], tuple[int, int, int, int]] | None:
+    """Fill the sample's boxes for one target into ``canvas`` (``(N, N, 3)`` uint8, all zero).
+
+    The target instance's boxes are red (faded), the others by category; later boxes cover earlier
+    ones. Only boxes that reach the output window are drawn.
+
+    Returns:
+        None when nothing was drawn, else ``(window_box, canvas_box)``: the output-window box
+        ``(c0, r0, c1, r1)`` (end-exclusive) that the drawn boxes can reach after the bilinear warp,
+        and the canvas box ``(u0, v0, u1, v1)`` that was drawn on (callers re-zero it).
+    """
+    if len(boxes) == 0:
+        return None
+    corners = canvas_corners(boxes, geom, target_xy)
+    n = geom.canvas_px
+    m = geom.canvas_to_output(np.float64(target_yaw))
+    out = corners @ m[:, :2].T + m[:, 2]
+    size = geom.size_px
+    lo_out, hi_out = out.min(axis=1), out.max(axis=1)
+    lo_can, hi_can = corners.min(axis=1), corners.max(axis=1)
+    visible = np.flatnonzero(np.all(hi_out >= -2, axis=1) & np.all(lo_out <= size + 1, axis=1) &
+                             np.all(hi_can >= -1, axis=1) & np.all(lo_can <= n, axis=1))
+    if len(visible) == 0:
+        return None
+    is_target = boxes.instance == target_instance
+    pts = corners.astype(np.int32)
+    for k in visible.tolist():
+        colour = boxes.colour_target[k] if is_target[k] else boxes.colour_other[k]
+        cv2.fillPoly(canvas, [pts[k]], colour)
+    lo = np.floor(lo_out[visible].min(axis=0)) - 2
+    hi = np.ceil(hi_out[visible].max(axis=0)) + 3
+    c0, r0 = max(int(lo[0]), 0), max(int(lo[1]), 0)
+    c1, r1 = min(int(hi[0]), size), min(int(hi[1]), size)
+    u0, v0 = (int(v) for v in np.clip(lo_can[visible].min(axis=0), 0, n))
+    u1, v1 = (int(v) + 1 for v in np.clip(hi_can[visible].max(axis=0), -1, n - 1))
+    if c1 <= c0 or r1 <= r0:
+        canvas[v0:v1, u0:u1] = 0
+        return None
+    return (c0, r0, c1, r1), (u0, v0, u1, v1)

@@ -1,0 +1,195 @@
+"""Per-scene map data for the raster, prepared once on the global grid of the scene's map layers.
+
+A scene's :class:`~cattraj.scene.MapLayers` hold binary masks on the global 0.1 m grid (pixel
+``(i, j)`` is the sample point ``x = (col0 + j) * res``, ``y = (row0 + i) * res``, as in the devkit's
+full-map mask; rows grow with y) and lane centrelines as 1 m poses. From them we build, once per
+scene and raster resolution (:class:`MapImages`):
+
+* ``static_label``: which polygon layer shows at each pixel when they are stacked in the devkit's
+  order (drivable area, then crossings, then walkways, each covering the ones before), and
+  ``palette``, the colour of each label (black, white, grey, blue);
+* ``lane_code``: the heading of the lane segment the devkit draws last at each pixel (it colours a
+  segment by its start pose), as a :func:`~cattraj.raster_colours.lane_code`, drawn with ``cv2.line``
+  at the devkit's thickness in the devkit's order (lanes, then lane connectors) and spread two
+  pixels past the lines so that every pixel a lane touches finds a heading;
+* the lane centrelines as one array of points with per-lane offsets and bounding boxes, so that a
+  sample can pick the lanes near its target with a few vectorised comparisons.
+
+Per sample the rasterizer warps ``static_label`` and ``lane_code`` into the target's window and draws
+the lane lines' coverage itself (``cattraj.raster``). Two bytes per grid pixel.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from cattraj.raster_colours import MAP_LAYER_COLOURS, lane_code
+from cattraj.scene import MapLayers
+
+#: Fixed-point bits for sub-pixel line endpoints (cv2 ``shift``).
+_SHIFT = 4
+
+
+@dataclass(frozen=True)
+class MapImages:
+    """One scene's map, coloured, on a crop of the global grid.
+
+    Attributes:
+        origin_px: ``(j0, i0)``, the global grid indices of pixel ``(0, 0)``: its sample point is
+            ``(j0 * resolution, i0 * resolution)`` in the global frame (metres).
+        resolution: metres per pixel of the grid (the map layers' resolution).
+        static_label: ``(H, W)`` uint8, 0 for no layer, else 1 + the index of the topmost polygon
+            layer in :data:`~cattraj.raster_colours.MAP_LAYER_COLOURS`.
+        palette: ``(256, 1, 3)`` uint8 RGB colour of each label (a ``cv2.LUT`` table).
+        lane_code: ``(H, W)`` uint8 lane heading codes (meaningful on and near the lane lines).
+        lane_thickness_px: the ``cv2.line`` thickness the codes were drawn with, in grid pixels.
+        lane_points: ``(n, 2)`` float64, every lane's centreline points (global x, y), lane after lane.
+        lane_offsets: ``(L + 1,)`` int64, lane ``k`` is ``lane_points[lane_offsets[k]:lane_offsets[k+1]]``.
+        lane_bounds: ``(L, 4)`` float64 ``x_min, y_min, x_max, y_max`` of each lane's points.
+    """
+
+    origin_px: tuple[int, int]
+    resolution: float
+    static_label: np.ndarray
+    palette: np.ndarray
+    lane_code: np.ndarray
+    lane_thickness_px: int
+    lane_points: np.ndarray
+    lane_offsets: np.ndarray
+    lane_bounds: np.ndarray
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return int(self.lane_code.shape[0]), int(self.lane_code.shape[1])
+
+    @property
+    def nbytes(self) -> int:
+        return self.static_label.nbytes + self.lane_code.nbytes + self.lane_points.nbytes
+
+    def lanes_near(self, x_min: float, y_min: float, x_max: float, y_max: float) -> np.ndarray:
+        """Indices of the lanes whose points' box meets the box ``[x_min, x_max] x [y_min, y_max]``."""
+        b = self.lane_bounds
+        return np.flatnonzero((b[:, 2] >= x_min) & (b[:, 0] <= x_max) & (b[:, 3] >= y_min) & (b[:, 1] <= y_max))
+
+
+def _crop_box(layers: MapLayers, bounds_xy: tuple[float, float, float, float]) -> tuple[int, int, int, int]:
+    """``(j0, i0, j1, i1)`` global grid indices (end-exclusive) covering ``bounds_xy`` (metres)."""
+    res = layers.resolution
+    x0, y0, x1, y1 = bounds_xy
+    return (int(np.floor(x0 / res)) - 1, int(np.floor(y0 / res)) - 1,
+            int(np.ceil(x1 / res)) + 2, int(np.ceil(y1 / res)) + 2)
+
+
+def _static_label(layers: MapLayers, box: tuple[int, int, int, int]) -> np.ndarray:
+    j0, i0, j1, i1 = box
+    out = np.zeros((i1 - i0, j1 - j0), dtype=np.uint8)
+    if not layers.masks:
+        return out
+    col0, row0 = layers.origin_px
+    h, w = layers.shape
+    # Overlap of the wanted box with the stored crop, in both index systems.
+    sj0, si0 = max(j0, col0), max(i0, row0)
+    sj1, si1 = min(j1, col0 + w), min(i1, row0 + h)
+    if sj1 <= sj0 or si1 <= si0:
+        return out
+    dst = out[si0 - i0:si1 - i0, sj0 - j0:sj1 - j0]
+    for label, (name, _) in enumerate(MAP_LAYER_COLOURS, start=1):
+        mask = layers.masks.get(name)
+        if mask is not None:
+            dst[mask[si0 - row0:si1 - row0, sj0 - col0:sj1 - col0] != 0] = label
+    return out
+
+
+def _palette() -> np.ndarray:
+    palette = np.zeros((256, 1, 3), dtype=np.uint8)
+    for label, (_, colour) in enumerate(MAP_LAYER_COLOURS, start=1):
+        palette[label, 0] = colour
+    return palette
+
+
+def _ordered_lanes(layers: MapLayers) -> list[np.ndarray]:
+    """The lanes' ``(P, 3)`` poses in the devkit's drawing order (lanes, then connectors, map order)."""
+    ordered = sorted(layers.lanes, key=lambda lane: lane.kind != "lane")
+    return [np.asarray(lane.poses, dtype=np.float64).reshape(-1, 3) for lane in ordered]
+
+
+def _lane_code_image(lanes: list[np.ndarray], res: float, box: tuple[int, int, int, int],
+                     thickness: int) -> np.ndarray:
+    j0, i0, j1, i1 = box
+    cov = np.zeros((i1 - i0, j1 - j0), dtype=np.uint8)
+    code = np.zeros_like(cov)
+    margin = thickness + 2
+    scale = float(1 << _SHIFT)
+    for poses in lanes:
+        if len(poses) < 2:
+            continue
+        px = np.stack([poses[:, 0] / res - j0, poses[:, 1] / res - i0], axis=1)
+        lo, hi = px.min(axis=0), px.max(axis=0)
+        if hi[0] < -margin or hi[1] < -margin or lo[0] > cov.shape[1] + margin or lo[1] > cov.shape[0] + margin:
+            continue
+        fixed = np.rint(px * scale).astype(np.int64).tolist()
+        codes = lane_code(poses[:, 2]).tolist()
+        cv2.polylines(cov, [np.asarray(fixed, dtype=np.int32)], False, 255, thickness, cv2.LINE_8, _SHIFT)
+        for k in range(len(fixed) - 1):
+            cv2.line(code, fixed[k], fixed[k + 1], codes[k], thickness, cv2.LINE_8, _SHIFT)
+    # Spread codes outwards (two pixels) so that edge samples find a heading; off the lanes ``code``
+    # is 0, so the 5x5 maximum is the largest nearby lane's code.
+    return np.where(cov > 0, code, cv2.dilate(code, np.ones((5, 5), np.uint8)))
+
+
+def map_bounds(layers: MapLayers, margin_m: float) -> tuple[float, float, float, float]:
+    """``(x_min, y_min, x_max, y_max)`` metres: the area worth preparing for a scene's map.
+
+    The masks' region, grown to take in the lanes (those reaching at most ``margin_m`` beyond it);
+    with no masks, the lanes' box; with neither, an empty box at the origin.
+    """
+    res = layers.resolution
+    if layers.masks:
+        h, w = layers.shape
+        x0, y0 = layers.origin_xy
+        box = [x0, y0, x0 + w * res, y0 + h * res]
+        if layers.lanes:
+            pts = np.concatenate([np.asarray(lane.poses, dtype=np.float64).reshape(-1, 3)[:, :2] for lane in layers.lanes])
+            box = [max(min(box[0], pts[:, 0].min()), box[0] - margin_m),
+                   max(min(box[1], pts[:, 1].min()), box[1] - margin_m),
+                   min(max(box[2], pts[:, 0].max()), box[2] + margin_m),
+                   min(max(box[3], pts[:, 1].max()), box[3] + margin_m)]
+        return tuple(float(v) for v in box)  # type: ignore[return-value]
+    if layers.lanes:
+        pts = np.concatenate([np.asarray(lane.poses, dtype=np.float64).reshape(-1, 3)[:, :2] for lane in layers.lanes])
+        return (float(pts[:, 0].min()), float(pts[:, 1].min()), float(pts[:, 0].max()), float(pts[:, 1].max()))
+    return (0.0, 0.0, 0.0, 0.0)
+
+
+def build_map_images(layers: MapLayers, bounds_xy: tuple[float, float, float, float],
+                     lane_thickness_px: int) -> MapImages:
+    """Colour a scene's map layers and draw its lane headings on the global grid, over ``bounds_xy``.
+
+    Args:
+        layers: the scene's map layers (masks on the global grid, lanes as poses).
+        bounds_xy: ``(x_min, y_min, x_max, y_max)`` metres, global frame: the area the images cover
+            (parts outside the stored masks are empty, black).
+        lane_thickness_px: ``cv2.line`` thickness in grid pixels for the heading image (the devkit
+            draws 5 raster pixels; more is harmless, the coverage is drawn per sample).
+
+    Returns:
+        :class:`MapImages` on the crop of the grid covering ``bounds_xy``, and every lane's points.
+    """
+    box = _crop_box(layers, bounds_xy)
+    thickness = max(1, int(lane_thickness_px))
+    lanes = _ordered_lanes(layers)
+    static = _static_label(layers, box)
+    code = _lane_code_image(lanes, float(layers.resolution), box, thickness)
+    kept = [p for p in lanes if len(p) >= 2]
+    if kept:
+        points = np.concatenate([p[:, :2] for p in kept])
+        offsets = np.concatenate([[0], np.cumsum([len(p) for p in kept])]).astype(np.int64)
+        bounds = np.array([[p[:, 0].min(), p[:, 1].min(), p[:, 0].max(), p[:, 1].max()] for p in kept])
+    else:
+        points, offsets, bounds = np.zeros((0, 2)), np.zeros(1, np.int64), np.zeros((0, 4))
+    return MapImages(origin_px=(box[0], box[1]), resolution=float(layers.resolution), static_label=static,
+                     palette=_palette(), lane_code=code, lane_thickness_px=thickness, lane_points=points, lane_offsets=offsets,
+                     lane_bounds=bounds)
