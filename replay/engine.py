@@ -184,42 +184,45 @@ class ReplayEngine:
         t_start = t_end = None
         stream = iter_samples(self.log_path)
         warned_lag_ms = -LAG_WARN_STEP_MS
-        while True:
+        t_open = time.perf_counter()
+        rec = next(stream, None)  # verifies the whole file first: counted as startup, not decode
+        startup_s = time.perf_counter() - t_open
+        fetch_ms = 0.0
+        while rec is not None and rec.index <= last:
             t_dec = time.perf_counter()
-            rec = next(stream, None)
-            if rec is None or rec.index > last:
-                break
             so_far.append(rec)
             past = so_far.scene()
             check_prefix(past, full)
-            dec_ms = (time.perf_counter() - t_dec) * 1e3
+            dec_ms = fetch_ms + (time.perf_counter() - t_dec) * 1e3
             s = rec.index
-            if s < first:
-                continue  # history only
-            lag_ms, late = clock.wait(rec.timestamp_us)
-            if late and lag_ms >= warned_lag_ms + LAG_WARN_STEP_MS:
-                warned_lag_ms = lag_ms
-                self._warn(f"warning: sample {s} started {lag_ms:.0f} ms behind the --rate "
-                           f"{opts.rate:g} clock ({clock.stats.late} samples late so far): the model "
-                           "does not keep up")
-            if t_start is None:
-                t_start = time.perf_counter()
-            timer.add("decode", dec_ms)
-            frame, records = self._sample(past, full, plan, scorer, assembler, uses_future, s, timer)
-            frame.lag_ms, frame.late = lag_ms, late
-            frame.timings_ms = dict(timer.current)
-            with timer.stage("logging"):
-                for sink in self.sinks:
-                    sink.write(frame, records)
-            frame.timings_ms = timer.end_sample()
-            t_end = time.perf_counter()
-            n_samples += 1
-            n_targets += len(frame.targets)
-            if records is not None:
-                n_scored += len(records)
-                parts.append(records)
-            if self.keep_frames:
-                frames.append(frame)
+            if s >= first:
+                lag_ms, late = clock.wait(rec.timestamp_us)
+                if late and lag_ms >= warned_lag_ms + LAG_WARN_STEP_MS:
+                    warned_lag_ms = lag_ms
+                    self._warn(f"warning: sample {s} started {lag_ms:.0f} ms behind the --rate "
+                               f"{opts.rate:g} clock ({clock.stats.late} samples late so far): the model "
+                               "does not keep up")
+                if t_start is None:
+                    t_start = time.perf_counter()
+                timer.add("decode", dec_ms)
+                frame, records = self._sample(past, full, plan, scorer, assembler, uses_future, s, timer)
+                frame.lag_ms, frame.late = lag_ms, late
+                frame.timings_ms = dict(timer.current)
+                with timer.stage("logging"):
+                    for sink in self.sinks:
+                        sink.write(frame, records)
+                frame.timings_ms = timer.end_sample()
+                t_end = time.perf_counter()
+                n_samples += 1
+                n_targets += len(frame.targets)
+                if records is not None:
+                    n_scored += len(records)
+                    parts.append(records)
+                if self.keep_frames:
+                    frames.append(frame)
+            t_fetch = time.perf_counter()
+            rec = next(stream, None)
+            fetch_ms = (time.perf_counter() - t_fetch) * 1e3
         if n_samples == 0:
             raise CattrajError(f"{self.log_path}: no sample was replayed")
         ts = np.asarray(full.timestamps_us[first:last + 1], np.int64)
@@ -233,7 +236,7 @@ class ReplayEngine:
             samples=n_samples, targets=n_targets, scored=n_scored, wall_s=float(t_end - t_start),
             log_s=float((ts[-1] - ts[0]) / 1e6 + period), rate=opts.rate,
             latency_ms=latency_table(timer), late_samples=st.late, mean_lag_ms=st.mean_lag_ms,
-            max_lag_ms=st.max_lag_ms, device=str(self.device), metrics=metrics)
+            max_lag_ms=st.max_lag_ms, device=str(self.device), metrics=metrics, startup_s=startup_s)
         return ReplayResult(summary=summary, records=recs, frames=frames)
 
     def _sample(self, past: Scene, full: Scene, plan: TargetPlan, scorer: Scorer, assembler: InputAssembler,

@@ -63,6 +63,8 @@ class ReplaySummary:
         late_samples, mean_lag_ms, max_lag_ms: the clock's lag figures.
         metrics: the aggregate metrics of the scored targets (the devkit's keys), if any.
         device: the device the model ran on.
+        startup_s: seconds spent opening and verifying the log before the first sample (not in
+            ``wall_s``).
     """
 
     samples: int
@@ -77,6 +79,7 @@ class ReplaySummary:
     max_lag_ms: float
     device: str
     metrics: dict[str, float] = field(default_factory=dict)
+    startup_s: float = 0.0
 
     @property
     def samples_per_s(self) -> float:
@@ -98,14 +101,14 @@ class ReplaySummary:
             "samples_per_s": self.samples_per_s, "targets_per_s": self.targets_per_s,
             "realtime_factor": self.realtime_factor, "late_samples": self.late_samples,
             "mean_lag_ms": self.mean_lag_ms, "max_lag_ms": self.max_lag_ms,
-            "latency_ms": self.latency_ms, "metrics": self.metrics,
+            "latency_ms": self.latency_ms, "metrics": self.metrics, "startup_s": self.startup_s,
         }
 
     def format(self) -> str:
         """A short human-readable table."""
         lines = [
             f"replayed {self.samples} samples, {self.targets} targets ({self.scored} scored) "
-            f"in {self.wall_s:.3f} s on {self.device}",
+            f"in {self.wall_s:.3f} s on {self.device} (+{self.startup_s:.3f} s opening the log)",
             f"  {self.samples_per_s:.1f} samples/s, {self.targets_per_s:.1f} targets/s, "
             f"real-time factor {self.realtime_factor:.2f}x (rate {self.rate:g})",
         ]

@@ -84,7 +84,11 @@ class RerunRecorder:
     def open(self) -> None:
         """Create the recording stream and attach its sinks."""
         opts = self.options
-        rec = rr.RecordingStream(layout.APP_ID, recording_id=self.recording_id)
+        # Chunks are cut at sample boundaries by an explicit flush, never by the batcher's wall-clock
+        # timer: the file's chunking is then a function of the data (reproducible recordings), and
+        # a live viewer receives each sample as soon as it is logged.
+        rec = rr.RecordingStream(layout.APP_ID, recording_id=self.recording_id,
+                                 batcher_config=rr.ChunkBatcherConfig.NEVER())
         rr.set_log_time_enabled(False, recording=rec)
         sinks: list = []
         if opts.save is not None:
@@ -142,6 +146,7 @@ class RerunRecorder:
         rec.send_property("cattraj", rr.AnyValues(**{k: str(v) for k, v in sorted(properties.items())}))
         for name in layout.RUNNING_METRICS:
             rec.log(layout.running_metric_path(name), rr.SeriesLines(names=[name]), static=True)
+        rec.flush(timeout_sec=0)
 
     def log_sample(self, frame: SampleFrame) -> float:
         """Log one sample; return the milliseconds it took (also logged as ``/timing/logging_ms``)."""
@@ -173,6 +178,7 @@ class RerunRecorder:
                                            level=rr.TextLogLevel.WARN))
         ms = (time.perf_counter() - t0) * 1e3
         rec.log(layout.timing_path("logging"), rr.Scalars(ms))
+        rec.flush(timeout_sec=0)  # start sending this sample; do not wait for it
         return ms
 
 

@@ -6,6 +6,7 @@ dependency, and two small ramps do not justify one.
 
 from __future__ import annotations
 
+import cv2
 import numpy as np
 
 from cattraj.classes import CLASS_GROUPS
@@ -95,12 +96,14 @@ def compose_map(masks: dict[str, np.ndarray], max_side: int = 1024) -> tuple[np.
     f = max(1, int(np.ceil(max(h, w) / max_side)))
     oh, ow = int(np.ceil(h / f)), int(np.ceil(w / f))
     out = np.zeros((oh, ow, 4), np.uint8)
+    kernel = np.ones((f, f), np.uint8)
     for name, rgba in MAP_LAYER_COLORS.items():
         m = masks.get(name)
         if m is None:
             continue
-        pad = np.zeros((oh * f, ow * f), bool)
-        pad[:h, :w] = np.asarray(m) > 0
-        on = pad.reshape(oh, f, ow, f).any(axis=(1, 3))
-        out[on] = rgba
+        m = np.ascontiguousarray(np.asarray(m) > 0, dtype=np.uint8)
+        if f > 1:
+            # block maximum: a dilation anchored at the block's corner, sampled every f pixels
+            m = cv2.dilate(m, kernel, anchor=(0, 0), borderType=cv2.BORDER_CONSTANT, borderValue=0)[::f, ::f]
+        out[m[:oh, :ow] > 0] = rgba
     return out, f

@@ -1,0 +1,430 @@
+"""replay/: the clock, the engine (causality, consistency with the metrics pipeline), its sinks, the
+headless Rerun recording read back, and the ``cattraj replay`` command's errors."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from cattraj.batch import local_to_global
+from cattraj.classes import MOVING_CLASSES, class_of_category
+from cattraj.errors import CattrajError
+from cattraj.logformat import read_scene
+from cattraj.metrics.aggregate import aggregate, compute_sample_metrics
+from cattraj.metrics.ground_truth import future_positions
+from cattraj.predictors.base import load_predictor
+from cattraj.samples import SampleBuilder
+from cattraj.targets import select_targets
+from replay.clock import ReplayClock
+from replay.engine import ReplayEngine, ReplayOptions
+from replay_helpers import (AttentionPredictor, FuturePeekingPredictor, cut_scene, road_scene, rerun_cli,
+                            rows_per_entity, write_log)
+from viz import layout
+
+ROOT = Path(__file__).resolve().parents[1]
+NUM_SAMPLES = 20
+
+
+@pytest.fixture(scope="module")
+def road_log(tmp_path_factory) -> Path:
+    torch.set_num_threads(1)
+    return write_log(road_scene(NUM_SAMPLES), tmp_path_factory.mktemp("road") / "scene-0061.mcap")
+
+
+def replay(log: Path, predictor, *, sinks=(), mode: str = "all", **kw):
+    opts = ReplayOptions(rate=kw.pop("rate", 0.0), target_mode=mode, **kw)
+    return ReplayEngine(log, predictor, torch.device("cpu"), list(sinks), opts, keep_frames=True,
+                        warn=None).run()
+
+
+def predictions(result) -> dict[tuple[str, str], tuple[np.ndarray, np.ndarray]]:
+    return {(t.instance_token, t.sample_token): (t.trajectories, t.probabilities)
+            for f in result.frames for t in f.targets}
+
+
+# ---------------------------------------------------------------------------------------------
+# clock
+
+
+class FakeTime:
+    def __init__(self) -> None:
+        self.t = 100.0
+        self.sleeps: list[float] = []
+
+    def now(self) -> float:
+        return self.t
+
+    def sleep(self, dt: float) -> None:
+        self.sleeps.append(dt)
+        self.t += dt
+
+
+@pytest.mark.parametrize("rate,expected", [(1.0, 0.5), (2.0, 0.25), (0.5, 1.0)])
+def test_clock_paces_by_recorded_timestamps(rate, expected):
+    ft = FakeTime()
+    clock = ReplayClock(rate, now=ft.now, sleep=ft.sleep)
+    for i in range(5):
+        lag, late = clock.wait(1_000_000 + 500_000 * i)
+        assert lag == 0.0 and not late
+        ft.t += 0.01  # processing
+    assert ft.sleeps == pytest.approx([expected - 0.01] * 4)
+    assert clock.stats.late == 0
+
+
+def test_clock_rate_zero_never_waits():
+    ft = FakeTime()
+    clock = ReplayClock(0.0, now=ft.now, sleep=ft.sleep)
+    for i in range(4):
+        assert clock.wait(500_000 * i) == (0.0, False)
+        ft.t += 3.0
+    assert ft.sleeps == [] and clock.stats.samples == 4
+
+
+def test_clock_reports_lag_instead_of_drifting():
+    """A model that needs 0.8 s per 0.5 s sample falls behind by 0.3 s more every sample: the
+    schedule stays anchored (no re-basing), so the lag grows and every later sample is late."""
+    ft = FakeTime()
+    clock = ReplayClock(1.0, tolerance_ms=20, now=ft.now, sleep=ft.sleep)
+    lags = []
+    for i in range(5):
+        lags.append(clock.wait(500_000 * i)[0])
+        ft.t += 0.8
+    assert lags == pytest.approx([0, 300, 600, 900, 1200])
+    assert clock.stats.late == 4 and clock.stats.max_lag_ms == pytest.approx(1200)
+    assert ft.sleeps == []
+    with pytest.raises(ValueError):
+        ReplayClock(-1.0)
+
+
+# ---------------------------------------------------------------------------------------------
+# the engine
+
+
+def test_targets_and_rows_match_the_scene(road_log, tmp_path):
+    """`all` predicts every moving-class agent at every sample it is annotated; the recording has
+    one row per sample for the world entities and per target sample for each target."""
+    from replay.sinks.rerun_sink import RerunSink
+    from viz.recorder import RerunOptions
+
+    out = tmp_path / "road.rrd"
+    res = replay(road_log, AttentionPredictor(), sinks=[RerunSink(RerunOptions(save=out))])
+    scene = read_scene(road_log)
+    expected: dict[str, int] = {}
+    for a in range(scene.num_annotations):
+        inst = int(scene.ann_instance[a])
+        if class_of_category(scene.instance_categories[inst]) in MOVING_CLASSES:
+            tok = scene.instance_tokens[inst]
+            expected[tok] = expected.get(tok, 0) + 1
+    got = {}
+    for f in res.frames:
+        for t in f.targets:
+            got[t.instance_token] = got.get(t.instance_token, 0) + 1
+    assert got == expected and len(expected) == 5
+    rows = rows_per_entity(out)
+    for p in (layout.EGO, layout.AGENTS, layout.HISTORY, layout.running_metric_path("MinADEK_5")):
+        assert rows[p] == NUM_SAMPLES, p
+    for tok, n in expected.items():
+        assert rows[layout.pred_path(tok)] == n
+        assert rows[layout.attention_bar_path(tok, "distance")] == n
+    # scored: a full 6 s future (12 samples) -> annotations at samples with 12 more of the track
+    assert res.summary.scored == len(select_targets(scene, "all")) > 0
+    assert res.summary.samples == NUM_SAMPLES and res.summary.targets == sum(expected.values())
+
+
+def test_headless_recording_verifies_and_is_reproducible(road_log, tmp_path):
+    """Two headless runs (CLI, no display) write .rrd files that `rerun rrd verify` accepts and that
+    `rerun rrd compare` finds equal once the wall-clock timing entities are dropped; a different
+    model gives a different recording (the comparison can fail)."""
+    from rerun.chunk import RrdReader
+    from cattraj.cli import app
+    from typer.testing import CliRunner
+
+    runner = CliRunner()
+    outs = []
+    for i, model in enumerate(["cv", "cv", "oracle"]):
+        out = tmp_path / f"run{i}.rrd"
+        res = runner.invoke(app, ["replay", str(road_log), "--model", model, "--rate", "0", "--device", "cpu",
+                                  "--targets", "moving", "--save", str(out)])
+        assert res.exit_code == 0, res.output
+        outs.append(out)
+    r = RrdReader(str(outs[0]))
+    assert [s.recording_id for s in r.recordings()] == ["scene-0061-cv-replay"]
+    assert len(r.blueprints()) == 1
+    home = tmp_path / "home"
+    for out in outs:
+        rerun_cli(["rrd", "verify", str(out)], home, check=True)
+    timing = sorted(p for p in r.store().schema().entity_paths() if p.startswith(layout.TIMING + "/"))
+    assert layout.timing_path("model") in timing and layout.timing_path("lag") in timing
+    filtered = []
+    for out in outs:
+        f = out.with_suffix(".filtered.rrd")
+        args = ["rrd", "filter", str(out), "-o", str(f)]
+        for p in timing:
+            args += ["--drop-entity", p]
+        rerun_cli(args, home, check=True)
+        filtered.append(f)
+    same = rerun_cli(["rrd", "compare", "--unordered", str(filtered[0]), str(filtered[1])], home)
+    assert same.returncode == 0, same.stdout + same.stderr
+    other = rerun_cli(["rrd", "compare", "--unordered", str(filtered[0]), str(filtered[2])], home)
+    assert other.returncode != 0
+    raw = rerun_cli(["rrd", "compare", "--unordered", str(outs[0]), str(outs[1])], home)
+    assert raw.returncode != 0  # the timings are wall-clock: unfiltered runs differ
+
+
+def test_causality_a_cut_log_gives_the_same_predictions(road_log, tmp_path):
+    """Replaying a log that ends after sample t gives exactly the predictions of the full replay up
+    to t, for the same targets; a predictor that echoes its batch's future sees none."""
+    t = 9
+    cut = write_log(cut_scene(road_scene(NUM_SAMPLES), t), tmp_path / "scene-0061.mcap")
+    for pred_cls in (AttentionPredictor, FuturePeekingPredictor):
+        p_full, p_cut = pred_cls(), pred_cls()
+        full = predictions(replay(road_log, p_full))
+        part = predictions(replay(cut, p_cut))
+        upto = {k: v for k, v in full.items() if int(k[1][-3:]) <= t}
+        assert set(part) == set(upto) and len(part) > 10
+        for k in part:
+            np.testing.assert_array_equal(part[k][0], upto[k][0])
+            np.testing.assert_array_equal(part[k][1], upto[k][1])
+    masks = torch.cat([m.reshape(-1) for m in AttentionPredictor().seen_future_masks] or [torch.zeros(0)])
+    probe = AttentionPredictor()
+    replay(road_log, probe)
+    assert not any(m.any() for m in probe.seen_future_masks)  # no future in any input batch
+    assert masks.numel() == 0
+
+
+def test_oracle_gets_the_true_future_only_it(road_log):
+    """The physics oracle is defined by the ground truth: replay hands it the full log's future,
+    like eval does, and its errors are no larger than constant velocity's."""
+    cv = replay(road_log, load_predictor("cv"), mode="moving")
+    oracle = replay(road_log, load_predictor("oracle"), mode="moving")
+    assert oracle.summary.metrics["MinADEK_5"] <= cv.summary.metrics["MinADEK_5"] + 1e-12
+    assert oracle.summary.metrics["MinADEK_5"] < cv.summary.metrics["MinADEK_5"] or \
+        oracle.summary.metrics == cv.summary.metrics
+
+
+def eval_pipeline(log: Path, predictor, mode: str):
+    """What ``cattraj eval`` computes for one log: samples from the whole scene, one batch, the
+    predictor, the metrics module."""
+    scene = read_scene(log)
+    anns = select_targets(scene, mode, scene.splits[0] if mode == "split" else None)
+    builder = SampleBuilder()
+    samples = [builder.build(scene, a) for a in anns]
+    batch = SampleBuilder.collate(samples)
+    out = predictor.predict(batch)
+    traj = local_to_global(out.trajectories.detach().double().numpy(), batch.origin, batch.yaw)
+    probs = out.probabilities.detach().double().numpy()
+    gts = [future_positions(scene, a) for a in anns]
+    recs = compute_sample_metrics(list(traj), list(probs), gts, [scene.map] * len(anns),
+                                  batch.instance_tokens, batch.sample_tokens, batch.class_names)
+    return {(s.instance_token, s.sample_token): (traj[i], probs[i]) for i, s in enumerate(samples)}, recs
+
+
+@pytest.mark.parametrize("mode", ["split", "moving", "all"])
+def test_consistent_with_the_metrics_pipeline(road_log, tmp_path, mode):
+    """Same log, model and targets: the replay's scored predictions and per-target records equal
+    the metrics pipeline's, and its metrics.json holds the same aggregate."""
+    from replay.sinks.metrics_sink import MetricsSink
+
+    sink = MetricsSink(tmp_path / "m")
+    for predictor in (AttentionPredictor(), load_predictor("cv")):
+        res = replay(road_log, predictor, sinks=[sink], mode=mode)
+        ref_pred, ref = eval_pipeline(road_log, type(predictor)() if isinstance(predictor, AttentionPredictor)
+                                      else predictor, mode)
+        got = res.records
+        assert got is not None and len(got) == len(ref) > 0
+        key = lambda r: list(zip(r.instance_tokens, r.sample_tokens))  # noqa: E731
+        order = {k: i for i, k in enumerate(key(got))}
+        idx = np.array([order[k] for k in key(ref)])
+        for name in ("min_ade", "min_fde", "miss", "offroad", "num_modes"):
+            np.testing.assert_array_equal(getattr(got, name)[idx], getattr(ref, name), err_msg=name)
+        preds = predictions(res)
+        for k, (traj, probs) in ref_pred.items():
+            np.testing.assert_array_equal(preds[k][0], traj)
+            np.testing.assert_array_equal(preds[k][1], probs)
+        want = aggregate(ref).metrics
+        for k, v in want.items():
+            assert res.summary.metrics[k] == pytest.approx(v, rel=1e-12, abs=1e-12), k
+        written = json.loads((tmp_path / "m" / "metrics.json").read_text())
+        for k, v in want.items():
+            assert written[k] == pytest.approx(v, rel=1e-12, abs=1e-12), k
+        assert written["num_samples"] == len(ref)
+        assert (tmp_path / "m" / "samples.csv").read_text().count("\n") == len(ref) + 1
+        assert json.loads((tmp_path / "m" / "replay.json").read_text())["samples"] == NUM_SAMPLES
+
+
+def test_split_targets_are_the_challenge_tokens(road_log):
+    res = replay(road_log, load_predictor("cv"), mode="split")
+    scene = read_scene(road_log)
+    keys = sorted((t.instance_token, t.sample_token) for f in res.frames for t in f.targets)
+    assert keys == sorted(tuple(tok.split("_")) for tok in scene.prediction_tokens)
+
+
+def test_jsonl_sink_writes_one_global_frame_line_per_sample(road_log, tmp_path):
+    from replay.sinks.jsonl_sink import JsonlSink
+
+    out = tmp_path / "p.jsonl"
+    res = replay(road_log, AttentionPredictor(), sinks=[JsonlSink(out)], mode="moving")
+    lines = [json.loads(x) for x in out.read_text().splitlines()]
+    assert [x["sample_index"] for x in lines] == list(range(NUM_SAMPLES))
+    for line, frame in zip(lines, res.frames):
+        assert len(line["targets"]) == len(frame.targets)
+        for lt, ft in zip(line["targets"], frame.targets):
+            assert lt["instance"] == ft.instance_token
+            np.testing.assert_array_equal(np.array(lt["prediction"]), ft.trajectories)
+            assert lt["scored"] == (ft.metrics is not None)
+    assert not list(tmp_path.glob(".*tmp"))
+
+
+def test_start_end_select_samples_and_keep_history(road_log):
+    full = replay(road_log, AttentionPredictor())
+    part = replay(road_log, AttentionPredictor(), start_s=2.0, end_s=4.0)
+    assert [f.sample_index for f in part.frames] == [4, 5, 6, 7, 8]
+    fp, pp = predictions(full), predictions(part)
+    for k, v in pp.items():  # the history before --start still feeds the inputs
+        np.testing.assert_array_equal(v[0], fp[k][0])
+    with pytest.raises(CattrajError, match="no sample between"):
+        replay(road_log, AttentionPredictor(), start_s=50.0)
+
+
+def test_rate_paces_and_a_slow_model_is_reported(road_log):
+    """--rate 4 over 6 samples (0.5 s apart) takes at least 5 * 0.125 s; a model needing 0.3 s per
+    sample cannot keep up with that clock, and the replay says so."""
+    t0 = time.perf_counter()
+    res = replay(road_log, load_predictor("cv"), rate=4.0, end_s=2.5, mode="moving")
+    assert time.perf_counter() - t0 >= 5 * 0.125 - 0.01
+    assert res.summary.samples == 6
+
+    class Slow(AttentionPredictor):
+        def predict(self, batch):
+            time.sleep(0.3)
+            return super().predict(batch)
+
+    warnings: list[str] = []
+    opts = ReplayOptions(rate=4.0, target_mode="all", end_s=2.5)
+    slow = ReplayEngine(road_log, Slow(), torch.device("cpu"), [], opts, warn=warnings.append).run()
+    assert slow.summary.late_samples >= 4 and slow.summary.max_lag_ms > 500
+    assert warnings and "does not keep up" in warnings[0]
+    assert "FELL BEHIND" in slow.summary.format()
+
+
+def test_summary_reports_throughput_and_stage_latencies(road_log):
+    s = replay(road_log, AttentionPredictor()).summary
+    assert set(s.latency_ms) == {"decode", "assemble", "raster", "model", "score", "logging", "total"}
+    assert all(q["p95"] >= q["p50"] >= 0 for q in s.latency_ms.values())
+    assert s.latency_ms["model"]["mean"] > 0
+    assert s.samples_per_s > 0 and s.targets_per_s > 0
+    assert s.log_s == pytest.approx(NUM_SAMPLES * 0.5)
+    assert s.realtime_factor == pytest.approx(s.log_s / s.wall_s)
+
+
+# ---------------------------------------------------------------------------------------------
+# the command: bad input and no rerun
+
+
+def cli(args: list[str], capsys) -> tuple[int, str]:
+    """Run ``cattraj`` in-process through its console entry point; return (exit code, stderr)."""
+    from cattraj.cli import main
+
+    capsys.readouterr()
+    argv = sys.argv
+    sys.argv = ["cattraj", *args]
+    try:
+        main()
+        code = 0
+    except SystemExit as ex:
+        code = ex.code if isinstance(ex.code, int) else 1
+    finally:
+        sys.argv = argv
+    return code, capsys.readouterr().err
+
+
+def test_bad_inputs_are_one_clear_error_each(road_log, tmp_path, monkeypatch, capsys):
+    from cattraj import logformat
+
+    data = road_log.read_bytes()
+    truncated = tmp_path / "truncated.mcap"
+    truncated.write_bytes(data[: len(data) * 2 // 3])
+    corrupt = tmp_path / "corrupt.mcap"
+    buf = bytearray(data)
+    buf[len(buf) // 2] ^= 0xFF
+    corrupt.write_bytes(bytes(buf))
+    monkeypatch.setattr(logformat, "LOG_FORMAT_VERSION", "9.9")
+    other = write_log(road_scene(NUM_SAMPLES), tmp_path / "other-version.mcap")
+    monkeypatch.undo()
+    save = tmp_path / "out.rrd"
+    cases = [
+        ([str(truncated)], "truncated"),
+        ([str(corrupt)], str(corrupt)),
+        ([str(other)], "9.9"),
+        ([str(tmp_path / "missing.mcap")], "no such log"),
+        ([str(road_log), "--model", str(tmp_path / "nope.pt")], "checkpoint file not found"),
+        ([str(road_log), "--model", "nonsense"], "unknown predictor"),
+        ([str(road_log), "--targets", "parked"], "unknown target mode"),
+        ([str(road_log), "--rerun", "--connect", "rerun+http://127.0.0.1:1/proxy"], "exclusive"),
+        ([str(road_log), "--device", "cuda"], "no CUDA GPU"),
+    ]
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)  # a GPU machine too has "no GPU" here
+    for args, needle in cases:
+        code, err = cli(["replay", *args, "--rate", "0", "--save", str(save)], capsys)
+        lines = [x for x in err.strip().splitlines() if x]
+        assert code == 2, (args, err)
+        assert len(lines) == 1 and lines[0].startswith("error: ") and needle in lines[0], (args, err)
+        assert not save.exists() and not list(tmp_path.glob(".out.rrd*"))
+    # and through a real process: the exit status a shell sees
+    out = subprocess.run([sys.executable, "-m", "cattraj", "replay", str(truncated), "--rate", "0"], cwd=ROOT,
+                         capture_output=True, text=True, timeout=600)
+    assert out.returncode == 2 and out.stderr.startswith("error: ") and "truncated" in out.stderr, out.stderr
+
+
+def test_device_cuda_without_gpu_is_an_error(monkeypatch):
+    from replay.cli import resolve_device
+
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    with pytest.raises(CattrajError, match="no CUDA GPU"):
+        resolve_device("cuda")
+    assert resolve_device("auto").type == "cpu"
+    with pytest.raises(CattrajError, match="expected auto"):
+        resolve_device("tpu")
+
+
+BLOCK_RERUN = (
+    "import sys\n"
+    "class Block:\n"
+    "    def find_spec(self, name, path=None, target=None):\n"
+    "        if name == 'rerun' or name.startswith(('rerun.', 'rerun_')):\n"
+    "            raise ImportError('rerun is blocked in this test')\n"
+    "sys.meta_path.insert(0, Block())\n"
+    "from cattraj.cli import main\n"
+    "codes = []\n"
+    "for argv in (sys.argv[1:sys.argv.index('--')], sys.argv[sys.argv.index('--') + 1:]):\n"
+    "    sys.argv = ['cattraj', *argv]\n"
+    "    try:\n"
+    "        main()\n"
+    "        codes.append(0)\n"
+    "    except SystemExit as ex:\n"
+    "        codes.append(ex.code)\n"
+    "    assert not any(m == 'rerun' or m.startswith('rerun.') for m in sys.modules), 'rerun imported'\n"
+    "print('codes', *codes)\n"
+)
+
+
+def test_replay_without_a_viewer_never_imports_rerun(road_log, tmp_path):
+    """With rerun unimportable, a replay into JSON lines and metrics works and imports no rerun
+    module; asking for a recording is a clear error (exit 2), not a traceback."""
+    ok = ["replay", str(road_log), "--rate", "0", "--device", "cpu", "--jsonl", str(tmp_path / "p.jsonl"),
+          "--metrics-out", str(tmp_path / "m")]
+    bad = ["replay", str(road_log), "--save", str(tmp_path / "x.rrd")]
+    out = subprocess.run([sys.executable, "-c", BLOCK_RERUN, *ok, "--", *bad], cwd=ROOT, capture_output=True,
+                         text=True, timeout=600)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.strip().splitlines()[-1] == "codes 0 2", out.stdout
+    assert "need rerun-sdk" in out.stderr
+    assert (tmp_path / "p.jsonl").exists() and (tmp_path / "m" / "metrics.json").exists()
+    assert not (tmp_path / "x.rrd").exists()
