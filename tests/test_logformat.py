@@ -615,7 +615,10 @@ def test_corrupt_attachment_refused(tmp_path: Path, log: Path) -> None:
     w.finish()
     p = tmp_path / "badpng.mcap"
     p.write_bytes(buf.getvalue())
-    assert_refused(p, "map/walkway.png")
+    for call in (lf.read_scene, lf.read_header):
+        with pytest.raises(CattrajError, match="map/walkway.png"):
+            call(p)
+    assert len(list(lf.iter_samples(p))) == 6  # streaming does not decode the map (documented)
 
 
 # ------------------------------------------------------------------------------------------------
