@@ -875,3 +875,27 @@ def test_iter_samples_does_not_decode_the_map(log: Path, scene: Scene, monkeypat
     assert len(list(lf.iter_samples(log))) == scene.num_samples
     with pytest.raises(AssertionError):
         lf.read_header(log)
+
+
+# ------------------------------------------------------------------------------------------------
+# Integration: the converter's logs of the shared synthetic dataset
+
+
+def test_converted_logs_round_trip_and_check(synth_logs: Path, tmp_path: Path) -> None:
+    """Converted logs read back, re-encode to the identical bytes, stream, and (when the rerun CLI is
+    present) pass ``rerun mcap check``. Two logs, to keep the test short on a busy machine."""
+    logs = sorted(synth_logs.glob("*.mcap"))
+    assert len(logs) >= 2, "the converter wrote fewer logs than expected"
+    for p in logs[:2]:
+        s = lf.read_scene(p)
+        assert s.num_samples > 0 and s.map.masks and s.map.lanes
+        assert lf.encode_scene(s) == p.read_bytes(), f"{p.name}: re-encoding changed the bytes"
+        h = lf.read_header(p)
+        assert (h.name, h.num_samples, h.num_annotations) == (s.name, s.num_samples, s.num_annotations)
+        assert [r.token for r in lf.iter_samples(p)] == list(s.sample_tokens)
+    if RERUN.exists():
+        env = dict(os.environ, HOME=str(tmp_path / "home"))
+        (tmp_path / "home").mkdir()
+        res = subprocess.run([str(RERUN), "mcap", "check", str(logs[0])], capture_output=True, text=True,
+                             env=env, timeout=120)
+        assert res.returncode == 0, res.stdout + res.stderr
