@@ -14,8 +14,9 @@ from dataclasses import dataclass, replace
 import numpy as np
 import torch
 
-from cattraj.batch import Batch, PredictionOutput, local_to_global
+from cattraj.batch import Batch, PredictionOutput
 from cattraj.errors import CattrajError
+from cattraj.metrics.submission import global_predictions
 from cattraj.samples import Sample, SampleBuilder, SampleConfig
 from cattraj.scene import Scene
 
@@ -29,9 +30,22 @@ def predictor_uses_future(predictor: object) -> bool:
 
 
 def predictor_sample_config(predictor: object) -> SampleConfig:
-    """The sample config a predictor was trained with (its own attribute), else the default."""
+    """The :class:`SampleConfig` a predictor's samples are built with -- the rule ``cattraj eval``
+    applies (``cattraj.evaluation.sample_config_for``), so both build the same inputs.
+
+    ``predictor.sample_config`` when it is one (else the default); rasters only when
+    ``predictor.needs_raster`` is true, with the config's ``raster_spec`` or else
+    ``predictor.raster_spec``; a predictor that needs rasters but names no spec is an error.
+    """
     cfg = getattr(predictor, "sample_config", None)
-    return cfg if isinstance(cfg, SampleConfig) else SampleConfig()
+    cfg = cfg if isinstance(cfg, SampleConfig) else SampleConfig()
+    if not getattr(predictor, "needs_raster", False):
+        return replace(cfg, raster_spec=None)
+    spec = cfg.raster_spec if cfg.raster_spec is not None else getattr(predictor, "raster_spec", None)
+    if spec is None:
+        raise CattrajError(f"predictor {getattr(predictor, 'name', predictor)!r} needs rasters but carries "
+                           "no raster spec (sample_config.raster_spec or raster_spec)")
+    return replace(cfg, raster_spec=spec)
 
 
 class InputAssembler:
@@ -44,16 +58,22 @@ class InputAssembler:
     def __init__(self, config: SampleConfig) -> None:
         self.builder = SampleBuilder(config)
         self.truth = SampleBuilder(replace(config, raster_spec=None))
+        self._rasterizer = None
+        if config.raster_spec is not None:
+            from cattraj.raster import Rasterizer  # only when rasters are drawn
+
+            self._rasterizer = Rasterizer(config.raster_spec)
 
     @property
     def renders_raster(self) -> bool:
-        return self.builder.config.raster_spec is not None
+        return self._rasterizer is not None
 
-    def rasters(self, past: Scene, anns: Sequence[int]) -> list[np.ndarray | None]:
-        """The ``(3, R, R)`` uint8 raster of each target (None each when the config has no raster)."""
-        if not self.renders_raster:
+    def rasters(self, past: Scene, sample_index: int, anns: Sequence[int]) -> list[np.ndarray | None]:
+        """The ``(3, R, R)`` uint8 raster of each target of ``sample_index`` (None each when the
+        config has no raster), drawn from the log so far in one batch call."""
+        if self._rasterizer is None or not len(anns):
             return [None] * len(anns)
-        return [self.builder.render_raster(past, int(a)) for a in anns]
+        return list(self._rasterizer.render_batch(past, sample_index, [int(a) for a in anns]))
 
     def samples(self, past: Scene, anns: Sequence[int], rasters: Sequence[np.ndarray | None]) -> list[Sample]:
         """One sample per target annotation of ``past`` (target frame; futures empty or partial)."""
@@ -89,6 +109,13 @@ def _np(t: torch.Tensor | None) -> np.ndarray | None:
     return None if t is None else t.detach().to("cpu", torch.float64).numpy()
 
 
+def check_compatible(predictor: object, header: object) -> None:
+    """Call the predictor's optional ``check_compatible(header)`` (it raises for a log it cannot use)."""
+    hook = getattr(predictor, "check_compatible", None)
+    if callable(hook):
+        hook(header)
+
+
 def run_model(predictor: object, batch: Batch, device: torch.device, max_batch: int = 0) -> ModelResult:
     """Run ``predictor`` on ``batch`` (moved to ``device``) in chunks of ``max_batch`` (0 = one chunk).
 
@@ -97,6 +124,9 @@ def run_model(predictor: object, batch: Batch, device: torch.device, max_batch: 
     n = len(batch)
     step = n if max_batch <= 0 else max_batch
     outs: list[PredictionOutput] = []
+    parts: list[Batch] = []
+    if isinstance(predictor, torch.nn.Module):
+        predictor.eval()
     with torch.inference_mode():
         for lo in range(0, n, step):
             part = batch if step >= n else _slice(batch, lo, lo + step)
@@ -105,19 +135,18 @@ def run_model(predictor: object, batch: Batch, device: torch.device, max_batch: 
                 raise CattrajError(f"predictor {getattr(predictor, 'name', predictor)!r} returned "
                                    f"{type(out).__name__}, not a PredictionOutput")
             outs.append(out)
+            parts.append(part)
     if device.type == "cuda":
         torch.cuda.synchronize(device)
+    # The submission arrays exactly as ``cattraj eval`` makes them (float64, global frame).
+    glob = [global_predictions(o, p) for o, p in zip(outs, parts)]
     local = np.concatenate([_np(o.trajectories) for o in outs])
-    probs = np.concatenate([_np(o.probabilities) for o in outs])
-    if local.ndim != 4 or local.shape[0] != n or local.shape[-1] != 2 or probs.shape != local.shape[:2]:
-        raise CattrajError(f"predictor returned trajectories {local.shape} and probabilities {probs.shape}; "
-                           f"expected (B={n}, K, T, 2) and (B, K)")
     att_d = [_np(o.attention_distance) for o in outs]
     att_a = [_np(o.attention_area) for o in outs]
     return ModelResult(
         trajectories_local=local,
-        trajectories=local_to_global(local, batch.origin, batch.yaw),
-        probabilities=probs,
+        trajectories=np.concatenate([g[0] for g in glob]),
+        probabilities=np.concatenate([g[1] for g in glob]),
         attention_distance=None if any(a is None for a in att_d) else np.concatenate(att_d),
         attention_area=None if any(a is None for a in att_a) else np.concatenate(att_a),
     )

@@ -29,7 +29,8 @@ from cattraj.logformat import LogHeader, iter_samples, read_header, read_scene
 from cattraj.metrics.aggregate import SampleMetrics, aggregate
 from cattraj.samples import SampleBuilder
 from cattraj.scene import Scene
-from replay.batching import InputAssembler, ModelResult, predictor_sample_config, predictor_uses_future, run_model
+from replay.batching import (InputAssembler, ModelResult, check_compatible, predictor_sample_config,
+                             predictor_uses_future, run_model)
 from replay.clock import ReplayClock
 from replay.frames import LogSoFar, agents_frame, check_prefix
 from replay.scoring import Scorer, concat_metrics
@@ -113,6 +114,7 @@ class ReplayEngine:
     def run(self) -> ReplayResult:
         """Replay the log; every sink is closed (``ok`` False on failure, leaving no output)."""
         header = read_header(self.log_path)
+        check_compatible(self.predictor, header)
         full = read_scene(self.log_path)
         opts = self.options
         plan = TargetPlan(full, opts.target_mode, opts.split)
@@ -245,7 +247,7 @@ class ReplayEngine:
             anns = plan.targets(past, s)
             agents = agents_frame(past, s)
         with timer.stage("raster"):
-            rasters = assembler.rasters(past, anns)
+            rasters = assembler.rasters(past, s, anns)
         targets: list[TargetFrame] = []
         records = None
         if anns:

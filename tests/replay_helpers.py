@@ -156,3 +156,24 @@ def column_values(path: Path, entity: str, column: str) -> list[tuple[int, objec
         values = batch.column(names.index(column)).to_pylist()
         out += list(zip(samples, values))
     return sorted(out, key=lambda x: x[0])
+
+
+class RasterPredictor(AttentionPredictor):
+    """:class:`AttentionPredictor` that needs a (small) raster and lets it move its modes: equal
+    predictions then mean equal rasters."""
+
+    name = "fakeraster"
+    needs_raster = True
+
+    def __init__(self, device: torch.device | str = "cpu") -> None:
+        super().__init__(device)
+        from cattraj.raster import RasterSpec
+
+        self.raster_spec = RasterSpec(size_px=48)
+
+    def predict(self, batch: Batch) -> PredictionOutput:
+        assert batch.raster.shape[1:] == (3, 48, 48), batch.raster.shape
+        out = super().predict(batch)
+        shift = batch.raster.float().mean(dim=(1, 2, 3)) / 255.0  # (B,)
+        out.trajectories = out.trajectories + shift[:, None, None, None]
+        return out

@@ -20,12 +20,12 @@ from cattraj.logformat import read_scene
 from cattraj.metrics.aggregate import aggregate, compute_sample_metrics
 from cattraj.metrics.ground_truth import future_positions
 from cattraj.predictors.base import load_predictor
-from cattraj.samples import SampleBuilder
+from cattraj.samples import SampleBuilder, SampleConfig
 from cattraj.targets import select_targets
 from replay.clock import ReplayClock
 from replay.engine import ReplayEngine, ReplayOptions
-from replay_helpers import (AttentionPredictor, FuturePeekingPredictor, cut_scene, road_scene, rerun_cli,
-                            rows_per_entity, write_log)
+from replay_helpers import (AttentionPredictor, FuturePeekingPredictor, RasterPredictor, cut_scene, road_scene,
+                            rerun_cli, rows_per_entity, write_log)
 from viz import layout
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -114,7 +114,7 @@ def test_targets_and_rows_match_the_scene(road_log, tmp_path):
     from viz.recorder import RerunOptions
 
     out = tmp_path / "road.rrd"
-    res = replay(road_log, AttentionPredictor(), sinks=[RerunSink(RerunOptions(save=out))])
+    res = replay(road_log, RasterPredictor(), sinks=[RerunSink(RerunOptions(save=out))])
     scene = read_scene(road_log)
     expected: dict[str, int] = {}
     for a in range(scene.num_annotations):
@@ -132,6 +132,7 @@ def test_targets_and_rows_match_the_scene(road_log, tmp_path):
         assert rows[p] == NUM_SAMPLES, p
     for tok, n in expected.items():
         assert rows[layout.pred_path(tok)] == n
+        assert rows[layout.raster_path(tok)] == n
         assert rows[layout.attention_bar_path(tok, "distance")] == n
     # scored: a full 6 s future (12 samples) -> annotations at samples with 12 more of the track
     assert res.summary.scored == len(select_targets(scene, "all")) > 0
@@ -183,7 +184,7 @@ def test_causality_a_cut_log_gives_the_same_predictions(road_log, tmp_path):
     to t, for the same targets; a predictor that echoes its batch's future sees none."""
     t = 9
     cut = write_log(cut_scene(road_scene(NUM_SAMPLES), t), tmp_path / "scene-0061.mcap")
-    for pred_cls in (AttentionPredictor, FuturePeekingPredictor):
+    for pred_cls in (RasterPredictor, FuturePeekingPredictor):
         p_full, p_cut = pred_cls(), pred_cls()
         full = predictions(replay(road_log, p_full))
         part = predictions(replay(cut, p_cut))
@@ -192,11 +193,9 @@ def test_causality_a_cut_log_gives_the_same_predictions(road_log, tmp_path):
         for k in part:
             np.testing.assert_array_equal(part[k][0], upto[k][0])
             np.testing.assert_array_equal(part[k][1], upto[k][1])
-    masks = torch.cat([m.reshape(-1) for m in AttentionPredictor().seen_future_masks] or [torch.zeros(0)])
     probe = AttentionPredictor()
     replay(road_log, probe)
-    assert not any(m.any() for m in probe.seen_future_masks)  # no future in any input batch
-    assert masks.numel() == 0
+    assert probe.seen_future_masks and not any(m.any() for m in probe.seen_future_masks)  # no future input
 
 
 def test_oracle_gets_the_true_future_only_it(road_log):
@@ -214,7 +213,7 @@ def eval_pipeline(log: Path, predictor, mode: str):
     predictor, the metrics module."""
     scene = read_scene(log)
     anns = select_targets(scene, mode, scene.splits[0] if mode == "split" else None)
-    builder = SampleBuilder()
+    builder = SampleBuilder(SampleConfig(raster_spec=getattr(predictor, "raster_spec", None)))
     samples = [builder.build(scene, a) for a in anns]
     batch = SampleBuilder.collate(samples)
     out = predictor.predict(batch)
@@ -233,10 +232,9 @@ def test_consistent_with_the_metrics_pipeline(road_log, tmp_path, mode):
     from replay.sinks.metrics_sink import MetricsSink
 
     sink = MetricsSink(tmp_path / "m")
-    for predictor in (AttentionPredictor(), load_predictor("cv")):
+    for predictor in (AttentionPredictor(), RasterPredictor(), load_predictor("cv")):
         res = replay(road_log, predictor, sinks=[sink], mode=mode)
-        ref_pred, ref = eval_pipeline(road_log, type(predictor)() if isinstance(predictor, AttentionPredictor)
-                                      else predictor, mode)
+        ref_pred, ref = eval_pipeline(road_log, predictor, mode)
         got = res.records
         assert got is not None and len(got) == len(ref) > 0
         key = lambda r: list(zip(r.instance_tokens, r.sample_tokens))  # noqa: E731
