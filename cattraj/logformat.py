@@ -75,8 +75,8 @@ __all__ = [
     "TOPIC_ANNOTATIONS", "TOPIC_TF", "TOPIC_MARKERS", "TOPIC_MAP", "TOPIC_LANES", "META_SCENE",
     "META_SPLITS", "META_PREDICTION", "META_PROVENANCE", "ATT_MAP_META", "ATT_LANES",
     "ATT_INSTANCES", "SAMPLE_SCHEMA", "EGO_SCHEMA", "ANNOTATIONS_SCHEMA", "JSON_TOPICS",
-    "SampleRecord", "LogHeader", "write_scene", "read_scene", "read_header", "iter_samples",
-    "scene_differences",
+    "SampleRecord", "LogHeader", "write_scene", "encode_scene", "read_scene", "read_header",
+    "iter_samples", "scene_differences",
 ]
 
 
@@ -222,7 +222,6 @@ def write_scene(scene: Scene, path: Path, *, chunk_size: int = CHUNK_SIZE) -> No
         raise CattrajError(f"cannot write {path}: {ex.strerror or ex}") from None
 
 
-
 # ==============================================================================================
 # Reading
 
@@ -235,7 +234,6 @@ def read_header(path: Path) -> LogHeader:
     """
     path = Path(path)
     return verified_header(read_bytes(path), path)[0]
-
 
 
 def iter_samples(path: Path) -> Iterator[SampleRecord]:
@@ -290,7 +288,6 @@ def read_scene(path: Path) -> Scene:
     return assemble(header, samples, path)
 
 
-
 # ==============================================================================================
 # Comparison
 
@@ -301,7 +298,7 @@ def _same_array(a: Any, b: Any) -> bool:
     if a.dtype != b.dtype or a.shape != b.shape:
         return False
     if a.dtype.kind == "f":  # bit-exact: tells -0.0 from 0.0 and compares NaN payloads
-        return bool(np.array_equal(a.view(np.uint8), b.view(np.uint8))) if a.size else True
+        return np.ascontiguousarray(a).tobytes() == np.ascontiguousarray(b).tobytes()
     return bool(np.array_equal(a, b))
 
 

@@ -138,6 +138,7 @@ class LogHeader:
 
 
 def _meta_ints(meta: dict[str, str], keys: tuple[str, ...], where: str) -> dict[str, int]:
+    """Decimal integer values of a metadata record."""
     out = {}
     for k in keys:
         v = meta.get(k)
@@ -148,6 +149,7 @@ def _meta_ints(meta: dict[str, str], keys: tuple[str, ...], where: str) -> dict[
 
 
 def check_version(meta: dict[str, str], path: Path) -> str:
+    """The ``format_version`` of a ``cattraj.scene`` record, refusing any version not supported."""
     version = meta.get("format_version")
     if version is None:
         raise CattrajError(f"{path}: metadata '{META_SCENE}' has no 'format_version'")
@@ -191,6 +193,8 @@ def _decode_map(atts: dict[str, bytes], n_lanes: int, path: Path) -> MapLayers:
     where = f"{path}: attachment '{ATT_MAP_META}'"
     meta = js.as_object(js.loads(att(ATT_MAP_META), where), where)
     res = js.req_num(meta, "resolution", where)
+    if not res > 0:
+        raise CattrajError(f"{where}: field 'resolution' must be positive, got {res}")
     origin = js.num_array(js.req(meta, "origin_px", where), (2,), "origin_px", where)
     edge = js.num_array(js.req(meta, "canvas_edge", where), (2,), "canvas_edge", where)
     if not all(float(v).is_integer() for v in origin):
@@ -200,6 +204,8 @@ def _decode_map(atts: dict[str, bytes], n_lanes: int, path: Path) -> MapLayers:
     masks: dict[str, np.ndarray] = {}
     if layers:
         shp = js.num_array(raw_shape, (2,), "shape", where)
+        if not all(float(v).is_integer() and v > 0 for v in shp):
+            raise CattrajError(f"{where}: field 'shape' must hold two positive integers")
         shape = (int(shp[0]), int(shp[1]))
         for name in layers:
             masks[name] = _decode_mask(att(MASK_ATT.format(name)), shape,
@@ -287,7 +293,6 @@ def verified_header(data: bytes, path: Path, decode_map: bool = True) -> tuple[L
     except _PARSE_ERRORS as ex:
         raise CattrajError(f"{path}: corrupt MCAP metadata or attachment ({type(ex).__name__}: {ex})") from None
     return _parse_header(metas, atts, path, decode_map), summary
-
 
 
 def _check_channel(ch: Channel, schemas: dict[int, Schema], path: Path) -> str | None:
@@ -423,7 +428,6 @@ def walk_samples(data: bytes, path: Path, scene_token: str | None) -> Iterator[S
 def is_finished(data: bytes) -> bool:
     """True when ``data`` ends like a finished MCAP (footer + magic); says nothing of integrity."""
     return len(data) >= 8 + 29 + 8 and data[-8:] == MAGIC and data[-8 - 29] == 0x02
-
 
 
 def assemble(header: LogHeader, samples: list[SampleRecord], path: Path) -> Scene:
