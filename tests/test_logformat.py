@@ -14,6 +14,7 @@ import os
 import shutil
 import struct
 import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -899,3 +900,21 @@ def test_converted_logs_round_trip_and_check(synth_logs: Path, tmp_path: Path) -
         res = subprocess.run([str(RERUN), "mcap", "check", str(logs[0])], capture_output=True, text=True,
                              env=env, timeout=120)
         assert res.returncode == 0, res.stdout + res.stderr
+
+
+def test_deterministic_across_processes(tmp_path: Path) -> None:
+    """Separate interpreters with different hash seeds (and clocks) write the same bytes."""
+    code = ("import sys; from pathlib import Path; sys.path.insert(0, sys.argv[2]);"
+            "from tests.random_scenes import random_scene; import cattraj.logformat as lf;"
+            "lf.write_scene(random_scene(seed=3, samples=4, instances=3), Path(sys.argv[1]))")
+    outs = []
+    for seed in ("1", "2"):
+        out = tmp_path / f"p{seed}.mcap"
+        env = dict(os.environ, PYTHONHASHSEED=seed)
+        subprocess.run([sys.executable, "-c", code, str(out), str(ROOT)],
+                       check=True, env=env, timeout=300)
+        outs.append(out.read_bytes())
+    assert outs[0] == outs[1]
+    local = tmp_path / "here.mcap"
+    lf.write_scene(random_scene(seed=3, samples=4, instances=3), local)
+    assert local.read_bytes() == outs[0]
