@@ -98,7 +98,7 @@ def test_every_split_token_has_full_future_and_a_past(predict_helper, nusc, synt
         assert tok in pred[scene_of[nusc.get("sample", samp)["scene_token"]]]
         # a moving vehicle: it moves somewhere in its past+future window
         path = np.vstack([past[::-1], [ann["translation"][:2]], fut])
-        assert np.linalg.norm(np.diff(path, axis=0), axis=1).max() > 0.4, tok
+        assert np.linalg.norm(np.diff(path, axis=0), axis=1).max() > 0.5, tok
     parked = {a["instance_token"] for a in nusc.sample_annotation if a["attribute_tokens"]
               and nusc.get("attribute", a["attribute_tokens"][0])["name"] == "vehicle.parked"}
     assert parked and not parked & {t.split("_")[0] for t in tokens}
@@ -205,12 +205,12 @@ def test_vehicles_follow_lanes_and_turn_both_ways(tables: dict, synth_root: Path
     yaw_change: dict[str, list[float]] = defaultdict(list)
     for a in tables["sample_annotation"]:
         c = inst_cat[a["instance_token"]]
-        if c not in ("vehicle.car", "vehicle.truck", "vehicle.bus.rigid") or not a["attribute_tokens"]:
-            continue
-        if a["attribute_tokens"][0] == parked:
+        if not c.startswith("vehicle.") or a["attribute_tokens"][0] == parked:
             continue
         w, _, _, z = a["rotation"]
         yaw_change[a["instance_token"]].append(2 * math.atan2(z, w))
+        if c not in ("vehicle.car", "vehicle.truck", "vehicle.bus.rigid"):
+            continue  # cyclists keep to the kerb, off the centreline
         d, _ = poses[loc_of_scene[scene_of_sample[a["sample_token"]]]].query(a["translation"][:2])
         near += d < 0.8
         total += 1
@@ -345,3 +345,25 @@ def test_existing_output_needs_overwrite(tmp_path: Path, capsys, monkeypatch) ->
     assert "2 scenes" in printed and "mini_val: 2 scenes" in printed
     assert not (out / "keep.txt").exists() and (out / VERSION / "scene.json").is_file()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["ds"]  # no temp or old folder left
+
+
+def test_simulation_shows_every_behaviour() -> None:
+    """Over a few scenes vehicles queue, stop at red, yield (turns, stop signs, pedestrians), make
+    kerbside stops, change lanes and take every move; pedestrians cross and wait to cross."""
+    from converters.synth.roadnet import build_network
+    from converters.synth.sim import simulate_scene
+    from converters.synth.tokens import TokenGen, stream_rng
+
+    stats: Counter = Counter()
+    for i, loc in enumerate(("singapore-onenorth", "boston-seaport")):
+        rng = stream_rng(11, 1, i)
+        net = build_network(loc, rng, TokenGen(rng))
+        assert {j.control for j in net.junctions} == {"signal", "priority"}
+        for k in range(3):
+            sim = simulate_scene(net, stream_rng(11, 2, 10 * i + k), 40)
+            assert len(sim.ego) == 40 and sim.tracks
+            stats.update(sim.stats)
+    for key in ("stopped:leader", "stopped:red", "stopped:crosswalk", "stopped:yield", "stopped:stop_sign",
+                "stopped:dwell", "lane_change", "maneuver:straight", "maneuver:left", "maneuver:right",
+                "ped_cross", "ped_wait"):
+        assert stats[key] > 0, (key, stats)

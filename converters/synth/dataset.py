@@ -308,9 +308,10 @@ def _write_scene(wr: dict[str, TableWriter], fixed: FixedTables, net: Network, s
                             "nbr_annotations": len(rows), "first_annotation_token": ann[0],
                             "last_annotation_token": ann[-1]})
         if tr.kind == "vehicle" and cat in PREDICTION_CATEGORIES:
-            speeds = [r[4] for r in rows]
+            # moving: at least 0.5 m between two consecutive annotations of its past + future window
+            step = [math.hypot(b[1] - a[1], b[2] - a[2]) for a, b in zip(rows, rows[1:])]
             for j in range(1, len(rows) - FUTURE_SAMPLES):
-                if max(speeds[j - 1:j + FUTURE_SAMPLES + 1]) > 1.0:
+                if max(step[j - 1:j + FUTURE_SAMPLES]) > 0.5:
                     pred.append((rows[j][0], ti, f"{inst}_{sample_tokens[rows[j][0]]}"))
     pred.sort()
     return n_ann, len(sim.tracks), [p[2] for p in pred]

@@ -18,12 +18,15 @@ sampled every 0.5 s: :class:`Track` per agent, :attr:`SceneSim.ego` per sample.
 from __future__ import annotations
 
 import math
+from collections import Counter
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from converters.synth.agents import (PED_MIX, PROFILES, ROAD_MIX, ROAD_MUST, draw_category, draw_size)
-from converters.synth.roadnet import CROSS_WIDTH, DIRS, WALK_WIDTH, Lane, Network
+from converters.synth.agents import PED_MIX, PROFILES, ROAD_MIX, draw_category, draw_size
+from converters.synth.peds import Crowd
+from converters.synth.populate import populate
+from converters.synth.roadnet import CROSS_WIDTH, Lane, Network
 
 DT = 0.25  # simulation step (s)
 SAMPLE_DT = 0.5  # annotation period (s)
@@ -69,22 +72,6 @@ class _Veh:
         self.why = ""  # what limits it now: free / leader / stop (for statistics and tests)
 
 
-class _Ped:
-    __slots__ = ("track", "edge", "fwd", "d", "v_des", "v", "lat", "pause", "wait", "forever", "x", "y",
-                 "yaw", "alive")
-
-    def __init__(self, track: Track, rng: np.random.Generator, edge: int, fwd: bool, d: float) -> None:
-        self.track = track
-        self.edge, self.fwd, self.d = edge, fwd, d
-        self.v_des = float(rng.uniform(*PROFILES[track.category].v0))
-        self.v = self.v_des
-        self.lat = float(rng.uniform(-0.9, 0.9))
-        self.pause, self.wait = 0.0, 0.0
-        self.forever = bool(rng.random() < 0.12)
-        self.x = self.y = self.yaw = 0.0
-        self.alive = True
-
-
 @dataclass
 class SceneSim:
     """Result of :func:`simulate_scene` (local frame)."""
@@ -93,6 +80,7 @@ class SceneSim:
     ego: list[tuple[float, float, float]]  # per sample: x, y, yaw
     junction: int
     description: str
+    stats: dict[str, int] = field(default_factory=dict)  # behaviour counts (see _World.stats)
 
 
 def _smooth(u: float) -> float:
@@ -114,7 +102,6 @@ class _World:
         self.center = center
         self.t = 0.0
         self.vehs: list[_Veh] = []
-        self.peds: list[_Ped] = []
         self.tracks: list[Track] = []
         self.kerb_sign = 1.0 if net.left_hand else -1.0
         self.vmax = [self._curve_speed_limit(ln) for ln in self.lanes]
@@ -127,8 +114,11 @@ class _World:
         self._conflict_cache: dict[tuple, bool] = {}
         self.entries = self._entries()
         self.rate = float(rng.uniform(0.04, 0.08))
-        self._pending: dict[int, tuple[int, bool]] = {}
+        self.crowd = Crowd(self)
         self._why = ""
+        # What happened, counted per vehicle-step or per event: stopped:<reason>, maneuver:<move>,
+        # lane_change, kerb_stop, ped_cross, ped_wait. Tests read it; it is not written out.
+        self.stats: Counter[str] = Counter()
 
     # -- geometry helpers ---------------------------------------------------------------------
     def inside(self, x: float, y: float, margin: float = 0.0) -> bool:
@@ -171,11 +161,13 @@ class _World:
         return "red"
 
     # -- route planning -----------------------------------------------------------------------
-    def choose_connector(self, lane_idx: int, bike: bool) -> int:
+    def choose_connector(self, lane_idx: int, bike: bool, own_only: bool = False) -> int:
+        """The move at the end of road lane ``lane_idx``: straight / left / right, then one of the
+        connectors for it, from this lane or (reached by a lane change) a sibling lane."""
         ln = self.lanes[lane_idx]
         opts = [c for sib in (ln.siblings or [lane_idx]) for c in self.lanes[sib].succ]
-        if bike:
-            opts = [c for c in self.lanes[lane_idx].succ] or opts
+        if bike or own_only:
+            opts = list(ln.succ) or opts
         if not opts:
             return -1
         weight = {"straight": 0.34, "left": 0.33, "right": 0.33}
@@ -197,7 +189,9 @@ class _World:
                 return
             ln = self.lanes[last]
             if ln.kind == "lane":
-                v.route.append(self.choose_connector(last, v.bike))
+                # close to the junction there is no room to change lanes: a move from this lane
+                short = last == v.lane and ln.length - v.s < 45.0
+                v.route.append(self.choose_connector(last, v.bike, own_only=short))
             else:
                 v.route.append(ln.succ[0] if ln.succ else -1)
 
@@ -230,12 +224,6 @@ class _World:
         self.place(v)
         return v
 
-    def add_ped(self, category: str, edge: int, fwd: bool, d: float) -> _Ped:
-        p = _Ped(self.new_track(category, "pedestrian"), self.rng, edge, fwd, d)
-        self.peds.append(p)
-        self.place_ped(p)
-        return p
-
     def n_agents(self) -> int:
         return len(self.tracks)
 
@@ -248,26 +236,6 @@ class _World:
             lat += v.lc_d0 * (1.0 - _smooth(u))
             dyaw = math.atan(-v.lc_d0 * _smooth_d(u) / v.lc_dur)
         v.x, v.y, v.yaw = x - lat * math.sin(yaw), y + lat * math.cos(yaw), yaw + dyaw
-
-    def place_ped(self, p: _Ped) -> None:
-        e = self.net.ped_edges[p.edge]
-        L = e.length
-        dd = p.d if p.fwd else L - p.d
-        dd = min(max(dd, 0.0), L)
-        i = int(np.searchsorted(e.cum, dd, side="right")) - 1
-        i = min(max(i, 0), len(e.cum) - 2)
-        (x0, y0), (x1, y1) = e.pts[i], e.pts[i + 1]
-        seg = max(e.cum[i + 1] - e.cum[i], 1e-9)
-        u = (dd - e.cum[i]) / seg
-        hx, hy = (x1 - x0) / seg, (y1 - y0) / seg
-        if not p.fwd:
-            hx, hy = -hx, -hy
-        # lateral place in the walkway, faded to 0 at the graph nodes so corners do not jump
-        lat = p.lat * (1.4 if e.crossing >= 0 else 1.0) * min(1.0, dd / 2.0, (L - dd) / 2.0)
-        p.x = float(x0 + u * (x1 - x0) - lat * hy)
-        p.y = float(y0 + u * (y1 - y0) + lat * hx)
-        if p.v > 0.05 or p.yaw == 0.0:
-            p.yaw = math.atan2(hy, hx)
 
     def conflict(self, j: int, arm_in: int, kind: str) -> bool:
         """Is there traffic a vehicle from ``arm_in`` must wait for (``far`` turn or ``stop`` sign)?"""
@@ -436,7 +404,7 @@ class _World:
         dist = max(v.v, 4.0) * float(self.rng.uniform(3.0, 4.5))  # lane-change length (m)
         if ln.length - v.s < dist + 12.0:
             if target_conn >= 0 and self.lanes[target_conn].pred[0] != v.lane and ln.length - v.s < 30.0:
-                v.route = [c for c in ln.succ[:1]]  # too late: take a move from this lane
+                v.route = [self.choose_connector(v.lane, v.bike, own_only=True)]  # too late: own lane
                 self.extend_route(v)
             return
         for o in self.occ.get(want, ()):
@@ -447,6 +415,7 @@ class _World:
         d0 = -(v.x - x0) * math.sin(yaw) + (v.y - y0) * math.cos(yaw)  # old lane's offset, target left-normal
         v.lc_from, v.lc_t, v.lc_dur, v.lc_d0 = v.lane, v.s, dist, d0 - v.kerb_off
         v.lane = want
+        self.stats["lane_change"] += 1
 
     def step_vehicles(self) -> None:
         self.occ = {}
@@ -457,6 +426,9 @@ class _World:
                     self.occ.setdefault(v.lc_from, []).append(v)
         self._conflict_cache = {}
         accs = [self.accel(v) if v.alive else 0.0 for v in self.vehs]
+        for v in self.vehs:
+            if v.alive and v.v < 0.3 and not v.ego:
+                self.stats["stopped:" + v.why] += 1
         for v, a in zip(self.vehs, accs):
             if not v.alive:
                 continue
@@ -466,13 +438,15 @@ class _World:
             if v.dwell is not None and v.dwell[0] == v.lane and v.v < 0.3 and abs(v.s - v.dwell[1]) < 4.0 + v.l / 2:
                 left = v.dwell[2] - DT
                 v.dwell = None if left <= 0 else (v.dwell[0], v.dwell[1], left)
+                if v.dwell is None:
+                    self.stats["kerb_stop"] += 1
             if v.lc_from >= 0 and v.s - v.lc_t >= v.lc_dur:
                 v.lc_from = -1
             while v.s > self.lanes[v.lane].length:
                 nxt = v.route[0] if v.route else -1
                 if nxt < 0 or (self.lanes[nxt].kind == "lane_connector" and self.lanes[nxt].pred[0] != v.lane):
                     if nxt >= 0 and self.lanes[v.lane].succ:  # missed its lane: take this lane's move
-                        v.route = [self.lanes[v.lane].succ[0]]
+                        v.route = [self.choose_connector(v.lane, v.bike, own_only=True)]
                         continue
                     if v.ego:
                         v.s, v.v = self.lanes[v.lane].length, 0.0
@@ -481,6 +455,8 @@ class _World:
                     break
                 v.s -= self.lanes[v.lane].length
                 v.lane = v.route.pop(0)
+                if self.lanes[v.lane].kind == "lane_connector":
+                    self.stats["maneuver:" + self.lanes[v.lane].maneuver] += 1
                 v.lc_from = -1
                 v.stop_wait = 0.0
                 self.extend_route(v)
@@ -492,92 +468,11 @@ class _World:
             elif not v.ego:
                 self.try_lane_change(v)
 
-    def step_peds(self) -> None:
-        busy = set()
-        edges = self.net.ped_edges
-        for p in self.peds:
-            if not p.alive:
-                continue
-            e = edges[p.edge]
-            if p.forever or p.pause > 0.0 or p.wait > 0.0:
-                p.v = 0.0
-                if p.pause > 0.0:
-                    p.pause -= DT
-                if p.wait > 0.0:
-                    p.wait -= DT
-                    nxt = self._next_edge(p, peek=True)
-                    if nxt is not None and (p.wait <= 0.0 or not self._must_wait(nxt)):
-                        p.wait = 0.0
-                        self._enter(p, nxt)
-                if e.crossing >= 0 and not p.forever:
-                    busy.add(e.crossing)
-                self.place_ped(p)
-                continue
-            p.v = p.v_des
-            p.d += p.v * DT
-            if self.rng.random() < 0.015 * DT and e.crossing < 0:
-                p.pause = float(self.rng.uniform(2.0, 6.0))
-            if p.d >= e.length:
-                p.d = e.length
-                nxt = self._next_edge(p, peek=False)
-                if nxt is None:
-                    p.alive = False
-                    continue
-                if edges[nxt[0]].crossing >= 0 and self._must_wait(nxt):
-                    p.wait = 10.0
-                    p.v = 0.0
-                    self._pending[id(p)] = nxt
-                else:
-                    self._enter(p, nxt)
-            e = edges[p.edge]
-            if e.crossing >= 0:
-                busy.add(e.crossing)
-            self.place_ped(p)
-            if not self.inside(p.x, p.y):
-                p.alive = False
-        self.busy_cross = busy
-
-    def _next_edge(self, p: _Ped, peek: bool) -> tuple[int, bool] | None:
-        if peek:
-            return self._pending.get(id(p))
-        e = self.net.ped_edges[p.edge]
-        node = e.b if p.fwd else e.a
-        opts = [i for i in self.net.ped_adj[node] if i != p.edge]
-        if not opts:
-            return (p.edge, not p.fwd)  # dead end: turn round
-        # prefer crossings a bit so that crosswalks see traffic
-        w = np.array([1.6 if self.net.ped_edges[i].crossing >= 0 else 1.0 for i in opts])
-        i = opts[int(self.rng.choice(len(opts), p=w / w.sum()))]
-        return (i, self.net.ped_edges[i].a == node)
-
-    def _enter(self, p: _Ped, nxt: tuple[int, bool]) -> None:
-        self._pending.pop(id(p), None)
-        p.edge, p.fwd = nxt
-        p.d = 0.0
-
-    def _must_wait(self, nxt: tuple[int, bool]) -> bool:
-        e = self.net.ped_edges[nxt[0]]
-        if e.crossing < 0:
-            return False
-        cr = self.net.crossings[e.crossing]
-        jn = self.net.junctions[cr.junction]
-        if jn.control == "signal" and self.light(jn.idx, (cr.arm + 1) % 4) != "green":
-            return True  # walk on the cross axis' green only
-        for li in cr.lanes_in:
-            ln = self.lanes[li]
-            for o in self.occ.get(li, ()):
-                if o.v > 1.5 and ln.length - o.s < 30.0:
-                    return True
-        for c in jn.connectors:
-            if self.lanes[c].succ[0] in cr.lanes_out and any(o.v > 1.0 for o in self.occ.get(c, ())):
-                return True
-        return False
-
     def record(self, k: int) -> None:
         for v in self.vehs:
             if v.alive and not v.ego and self.inside(v.x, v.y):
                 v.track.rows.append((k, v.x, v.y, v.yaw, v.v))
-        for p in self.peds:
+        for p in self.crowd.peds:
             if p.alive:
                 p.track.rows.append((k, p.x, p.y, p.yaw, p.v))
 
@@ -587,45 +482,7 @@ def simulate_scene(net: Network, rng: np.random.Generator, n_samples: int) -> Sc
     center = int(rng.integers(len(net.junctions)))
     w = _World(net, rng, center)
     lanes = net.lanes
-    road_lanes = [ln for ln in lanes if ln.kind == "lane"]
-
-    # Ego: on a lane toward the scene's junction, 30-70 m before it.
-    incoming = [li for ls in net.junctions[center].incoming.values() for li in ls]
-    ego_lane = incoming[int(rng.integers(len(incoming)))]
-    ego_s = max(0.0, lanes[ego_lane].length - float(rng.uniform(30.0, 70.0)))
-    ego = w.add_vehicle("vehicle.car", ego_lane, ego_s, ego=True)
-
-    # Initial traffic on the region's lanes (plus one of every must-have class).
-    n_init = int(rng.integers(15, 25))
-    cats = list(ROAD_MUST) + [draw_category(rng, ROAD_MIX) for _ in range(n_init - len(ROAD_MUST))]
-    conns = [lanes[c] for c in net.junctions[center].connectors]
-    inside_lanes = [ln for ln in road_lanes if w.inside(*ln.path.pose(ln.length / 2)[:2], 10.0)]
-    for cat in cats:
-        for _ in range(20):
-            u = rng.random()
-            near = u < 0.55  # most start on an approach to the scene's junction, some inside it
-            pool = [lanes[i] for i in incoming] if near else conns if u < 0.75 else inside_lanes
-            ln = pool[int(rng.integers(len(pool)))]
-            if cat == "vehicle.bicycle" and ln.siblings:
-                ln = lanes[ln.siblings[-1]]
-            s = float(rng.uniform(max(0.0, ln.length - 80.0), ln.length - 6.0) if near
-                      else rng.uniform(0.0, ln.length))
-            if ln.kind == "lane_connector" and (cat == "vehicle.bicycle" or (
-                    net.junctions[center].control == "signal" and w.light(center, ln.arm_from) != "green")):
-                continue  # inside the junction only on a green movement
-            x, y, _ = ln.path.pose(s)
-            if w.inside(x, y, 5.0) and w.lane_free(ln.idx, s, 14.0, 14.0):
-                w.add_vehicle(cat, ln.idx, s)
-                break
-
-    # Pedestrians on the walkway graph.
-    walk_edges = [e for e in net.ped_edges if e.crossing < 0
-                  and w.inside(*e.pts[len(e.pts) // 2], 5.0)]
-    for _ in range(int(rng.integers(6, 14))):
-        e = walk_edges[int(rng.integers(len(walk_edges)))]
-        w.add_ped(draw_category(rng, PED_MIX), e.idx, bool(rng.random() < 0.5), float(rng.uniform(0, e.length)))
-
-    _place_static(w, rng)
+    ego, ego_lane, walk_edges = populate(w, rng, center)
 
     n_warm = int(round(WARMUP / DT))
     per_sample = int(round(SAMPLE_DT / DT))
@@ -638,7 +495,8 @@ def simulate_scene(net: Network, rng: np.random.Generator, n_samples: int) -> Sc
             ego_poses.append((ego.x, ego.y, ego.yaw))
             if k == n_samples - 1:
                 break
-        w.step_peds()
+        w.crowd.step()
+        w.busy_cross = w.crowd.busy
         w.step_vehicles()
         if w.n_agents() < MAX_AGENTS:
             for lane, s in w.entries:
@@ -649,43 +507,9 @@ def simulate_scene(net: Network, rng: np.random.Generator, n_samples: int) -> Sc
                     w.add_vehicle(cat, lane, s)
             if rng.random() < 0.04 * DT and walk_edges:
                 e = walk_edges[int(rng.integers(len(walk_edges)))]
-                w.add_ped(draw_category(rng, PED_MIX), e.idx, bool(rng.random() < 0.5), 0.0)
+                w.crowd.add(draw_category(rng, PED_MIX), e.idx, bool(rng.random() < 0.5), 0.0)
     tracks = [t for t in w.tracks if t.rows]
     jn = net.junctions[center]
     desc = (f"Synthetic {'4-way signalised' if jn.control == 'signal' else 'T'} junction, "
             f"{len(tracks)} agents, day, ego drives through")
-    return SceneSim(tracks, ego_poses, center, desc)
-
-
-def _place_static(w: _World, rng: np.random.Generator) -> None:
-    """Parked vehicles in carparks inside the region, barriers and cones by the kerb."""
-    net = w.net
-    parks = [[(x, y, yaw) for x, y, yaw in sl if w.inside(x, y, 2.0)] for sl in net.carpark_slots]
-    budget = int(rng.integers(3, 11))
-    for slots in parks:
-        for x, y, yaw in slots:
-            if budget <= 0:
-                break
-            if rng.random() < 0.55:
-                cat = "vehicle.car" if rng.random() < 0.9 else "vehicle.truck"
-                tr = w.new_track(cat, "parked")
-                yaw2 = yaw if rng.random() < 0.5 else yaw + math.pi
-                tr.rows = [(-1, x, y, math.atan2(math.sin(yaw2), math.cos(yaw2)), 0.0)]
-                budget -= 1
-    roads = [rd for rd in net.roads if w.inside(*rd.at((rd.s_a + rd.s_b) / 2, 0.0), 20.0)]
-    for cat, count, gap, lat_in in (("movable_object.barrier", int(rng.integers(2, 6)), 2.7, 1.2),
-                                    ("movable_object.trafficcone", int(rng.integers(3, 7)), 1.5, -0.4)):
-        rd = roads[int(rng.integers(len(roads)))]
-        sgn = 1 if rng.random() < 0.5 else -1
-        s0 = float(rng.uniform(rd.s_a + 8.0, max(rd.s_a + 9.0, rd.s_b - 8.0 - count * gap)))
-        for i in range(count):
-            x, y = rd.at(s0 + i * gap, sgn * (rd.hw + lat_in))
-            tr = w.new_track(cat, "static")
-            yaw = math.atan2(DIRS[rd.d][1], DIRS[rd.d][0]) + (math.pi / 2 if cat.endswith("barrier") else 0.0)
-            tr.rows = [(-1, x, y, math.atan2(math.sin(yaw), math.cos(yaw)), 0.0)]
-    if rng.random() < 0.5 and roads:
-        rd = roads[int(rng.integers(len(roads)))]
-        x, y = rd.at(float(rng.uniform(rd.s_a + 5.0, rd.s_b - 5.0)), (rd.hw + WALK_WIDTH / 2) * (1 if rng.random() < 0.5 else -1))
-        cat = "static_object.bicycle_rack" if rng.random() < 0.5 else "movable_object.pushable_pullable"
-        tr = w.new_track(cat, "static")
-        tr.rows = [(-1, x, y, math.atan2(DIRS[rd.d][1], DIRS[rd.d][0]), 0.0)]
+    return SceneSim(tracks, ego_poses, center, desc, dict(sorted(w.stats.items())))
