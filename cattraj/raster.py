@@ -213,13 +213,25 @@ class Rasterizer:
             return []
         off = maps.lane_offsets
         idx = np.concatenate([np.arange(off[k], off[k + 1]) for k in near])
+        lane_of = np.repeat(np.arange(len(near)), off[near + 1] - off[near])
         pts = maps.lane_points[idx]
         centre = float(int(geom.canvas_px / 2))  # the devkit's agent_pixels
         cols = np.trunc(centre + (pts[:, 0] - x) / geom.resolution)
         rows = np.trunc(centre + (-(pts[:, 1] - y) / geom.resolution))
+        # Keep the segments with an end on (or next to) the canvas; consecutive kept segments of a
+        # lane form one polyline (cv2 draws a polyline exactly as the devkit's separate segments).
+        margin = DEVKIT_LANE_THICKNESS_PX + 2 + 1.0 / geom.resolution  # lane points are ~1 m apart
+        n = geom.canvas_px
+        inside = (cols >= -margin) & (cols <= n + margin) & (rows >= -margin) & (rows <= n + margin)
+        same_lane = lane_of[1:] == lane_of[:-1]
+        seg = same_lane & (inside[1:] | inside[:-1])
+        if not seg.any():
+            return []
         canvas_pts = np.stack([cols, rows], axis=1).astype(np.int32)
-        lengths = off[near + 1] - off[near]
-        return np.split(canvas_pts, np.cumsum(lengths)[:-1])
+        # Runs of kept segments: a run starting at segment s covers points s .. e+1.
+        edges = np.diff(np.concatenate([[0], seg.astype(np.int8), [0]]))
+        starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+        return [canvas_pts[a:b + 1] for a, b in zip(starts.tolist(), ends.tolist())]
 
     def _render_into(self, out: np.ndarray, entry: _SceneEntry, scene: Scene, boxes: SampleBoxes,
                      target_ann: int, layers: dict[str, np.ndarray] | None = None) -> None:

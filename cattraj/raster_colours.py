@@ -105,14 +105,28 @@ def lane_code(yaw: np.ndarray) -> np.ndarray:
     return (np.rint(np.asarray(yaw, dtype=np.float64) * (YAW_CODES / (2.0 * np.pi))) % YAW_CODES).astype(np.uint8)
 
 
-def lane_hue_lut(agent_yaw: float) -> np.ndarray:
-    """``(256, 1, 3)`` uint8 RGB lookup table from lane code to lane colour for a target of ``agent_yaw``.
+def lane_colour(agent_yaw: np.ndarray, lane_yaw: np.ndarray) -> np.ndarray:
+    """``(..., 3)`` uint8 RGB: the devkit's ``color_by_yaw``, truncated like its final uint8 cast.
 
-    The devkit's ``color_by_yaw``: hue ``(angle_diff(agent_yaw, lane_yaw) + pi) / 2pi`` at full
-    saturation and value, so a lane in the target's direction is cyan and an opposite one red.
+    Hue ``(angle_diff(agent_yaw, lane_yaw) + pi) / 2pi`` at full saturation and value: a lane in the
+    target's direction is cyan, an opposite one red.
     """
-    lane_yaw = np.arange(YAW_CODES, dtype=np.float64) * (2.0 * np.pi / YAW_CODES)
-    angle = _angle_diff(np.float64(agent_yaw), lane_yaw) + np.pi
+    angle = _angle_diff(np.asarray(agent_yaw, dtype=np.float64), np.asarray(lane_yaw, dtype=np.float64)) + np.pi
     hue = (angle * 180 / np.pi) / 360
-    rgb = np.floor(_hsv_to_rgb_full(hue) * 255)
-    return rgb.astype(np.uint8).reshape(YAW_CODES, 1, 3)
+    return np.floor(_hsv_to_rgb_full(np.asarray(hue)) * 255).astype(np.uint8)
+
+
+#: Steps of the precomputed hue table over the heading difference (0.09 degree each).
+_DIFF_STEPS = 4096
+_DIFF_TABLE = lane_colour(np.arange(_DIFF_STEPS) * (2.0 * np.pi / _DIFF_STEPS), np.zeros(_DIFF_STEPS))
+_CODE_YAW = np.arange(YAW_CODES, dtype=np.float64) * (2.0 * np.pi / YAW_CODES)
+
+
+def lane_hue_lut(agent_yaw: float) -> np.ndarray:
+    """``(256, 1, 3)`` uint8 RGB ``cv2.LUT`` table from lane code to lane colour for a target of ``agent_yaw``.
+
+    Looked up in a table of :func:`lane_colour` over the heading difference in 4096 steps (the
+    colour is within a level of the exact one, on top of the codes' own half-step).
+    """
+    steps = np.rint((agent_yaw - _CODE_YAW) * (_DIFF_STEPS / (2.0 * np.pi))).astype(np.int64) % _DIFF_STEPS
+    return _DIFF_TABLE[steps].reshape(YAW_CODES, 1, 3)
