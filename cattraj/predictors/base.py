@@ -24,6 +24,12 @@ class Predictor(Protocol):
     ``predict`` must not modify the batch; it may move it to :attr:`device`. Outputs are on the
     predictor's device; ``trajectories`` ``(B, K, T, 2)`` in the target frame, ``probabilities`` ``(B, K)``
     rows summing to 1.
+
+    Optional attributes that evaluation reads (``cattraj.evaluation``), not part of the protocol so
+    that minimal predictors still match it: ``needs_raster`` (bool, default False: no raster is
+    rendered), ``sample_config`` (the :class:`cattraj.samples.SampleConfig` its samples are built
+    with) or ``raster_spec``, and ``check_compatible(header)`` (raises ``CattrajError`` for a log it
+    cannot use, e.g. a checkpoint of another log-format version).
     """
 
     name: str

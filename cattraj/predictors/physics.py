@@ -86,6 +86,7 @@ class ConstantVelocityHeading:
     """The devkit's constant velocity and heading baseline: K = 1, probability 1."""
 
     name = "cv"
+    needs_raster = False  # physics needs no map: evaluation renders no raster for it
 
     def __init__(self, device: torch.device | str = "cpu", steps: int = FUT_STEPS, dt: float = DT) -> None:
         self.device = torch.device(device)
@@ -103,6 +104,7 @@ class PhysicsOracle:
     """The devkit's physics oracle: the best of four physics models against the true future (K = 1)."""
 
     name = "oracle"
+    needs_raster = False
 
     def __init__(self, device: torch.device | str = "cpu", steps: int = FUT_STEPS, dt: float = DT) -> None:
         self.device = torch.device(device)

@@ -1,0 +1,376 @@
+"""``cattraj eval``: a predictor over a folder of logs -> devkit-exact metrics and a nuScenes submission.
+
+:func:`evaluate_logs` is the in-process entry point (the CLI, the replay consistency test, the CI
+reference run and training's validation call it): it indexes the logs with
+:class:`cattraj.dataset.LogDataset`, batches them with a torch ``DataLoader`` (optional workers),
+runs the predictor, turns its target-frame output into the **global frame**
+(:func:`cattraj.metrics.submission.global_predictions`) and scores each batch against the
+devkit's ground truth (:func:`cattraj.metrics.ground_truth.future_positions`) with
+:func:`cattraj.metrics.aggregate.compute_sample_metrics`. :func:`run_eval` adds the CLI's
+concerns: device and model resolution, the output files (:mod:`cattraj.evaluation_output`) and
+the printed table.
+
+Target selection (exactly one of the two; neither, or both, is an error naming the choices):
+
+* ``split="mini_val"`` etc.: exactly the scenes' challenge tokens, i.e. the devkit's
+  ``get_prediction_challenge_split(split)`` restricted to the scenes in the folder;
+* ``targets="moving" | "all"``: by rule over every scene (:mod:`cattraj.targets`), full horizon only.
+
+What a predictor may carry (all optional; see :func:`sample_config_for`):
+
+* ``needs_raster: bool`` (default False, as for the physics baselines): rasters are rendered only
+  when True;
+* ``sample_config: SampleConfig`` (neighbours, radius, raster spec it was trained with) and/or
+  ``raster_spec``: how its samples are built (the default :class:`SampleConfig` otherwise);
+* ``check_compatible(header: LogHeader) -> None``: called with the header of every log used,
+  before anything runs; it raises :class:`CattrajError` for a log it cannot read (e.g. a checkpoint
+  trained on another log-format version).
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from cattraj.batch import PredictionOutput
+from cattraj.errors import CattrajError
+from cattraj.metrics.aggregate import MetricsReport, SampleMetrics, aggregate, compute_sample_metrics
+from cattraj.metrics.ground_truth import future_positions
+from cattraj.metrics.submission import global_predictions
+from cattraj.samples import SampleConfig
+from cattraj.targets import SPLIT_NAMES, check_split
+
+#: Target modes ``--targets`` accepts (``split`` is chosen with ``--split``).
+RULE_TARGETS: tuple[str, ...] = ("moving", "all")
+#: Ground-truth horizon of the devkit's evaluation, seconds.
+HORIZON_S: float = 6.0
+DEFAULT_BATCH_SIZE: int = 64
+
+
+@dataclass
+class EvalResult:
+    """What one evaluation produced.
+
+    Attributes:
+        model: the model's name in outputs (registered name or checkpoint path).
+        split: the split evaluated (``targets == "split"``), else None.
+        targets: ``split``, ``moving`` or ``all``.
+        format_version: the log-format version of the logs read.
+        report: the devkit-exact metrics, overall and per class, with the per-target records.
+        trajectories: one ``(K, T, 2)`` float64 array per target, **global frame**, in report order.
+        probabilities: one ``(K,)`` float64 array per target.
+        num_logs: logs that held targets.
+        timings: seconds spent ``index`` (reading logs), ``predict`` (forward passes), ``metrics``
+            (scoring) and ``total`` (wall clock of :func:`evaluate_logs`).
+    """
+
+    model: str
+    split: str | None
+    targets: str
+    format_version: str
+    report: MetricsReport
+    trajectories: list[np.ndarray]
+    probabilities: list[np.ndarray]
+    num_logs: int
+    timings: dict[str, float]
+
+    @property
+    def num_samples(self) -> int:
+        return len(self.report.samples)
+
+    def metrics_dict(self) -> dict[str, Any]:
+        """``metrics.json``: the devkit's flat keys, ``per_class``, ``num_samples`` and the run's identity."""
+        import cattraj
+
+        return {**self.report.to_dict(), "model": self.model, "split": self.split, "targets": self.targets,
+                "format_version": self.format_version, "cattraj_version": cattraj.__version__}
+
+    def submission_records(self) -> Any:
+        """Iterator of the devkit's submission records (``instance``, ``sample``, ``prediction``
+        ``[K][T][2]`` global frame, ``probabilities`` ``[K]``), in report order."""
+        s = self.report.samples
+        for inst, samp, traj, prob in zip(s.instance_tokens, s.sample_tokens, self.trajectories,
+                                          self.probabilities):
+            yield {"instance": inst, "sample": samp, "prediction": traj.tolist(), "probabilities": prob.tolist()}
+
+
+def resolve_device(spec: str) -> torch.device:
+    """``auto`` -> cuda when available, else cpu; ``cuda`` (or ``cuda:N``) without that GPU is an error."""
+    if spec == "auto":
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    if spec == "cpu":
+        return torch.device("cpu")
+    if spec == "cuda" or spec.startswith("cuda:"):
+        if not torch.cuda.is_available():
+            raise CattrajError(f"--device {spec}: no CUDA GPU is available here (use --device cpu or auto)")
+        try:
+            dev = torch.device(spec)
+        except RuntimeError:
+            raise CattrajError(f"--device {spec!r}: not a device name (cuda or cuda:N)") from None
+        if dev.index is not None and dev.index >= torch.cuda.device_count():
+            raise CattrajError(f"--device {spec}: only {torch.cuda.device_count()} GPU(s) here")
+        return dev
+    raise CattrajError(f"--device {spec!r}: expected auto, cpu or cuda")
+
+
+def log_paths(logs_dir: Path | str) -> list[Path]:
+    """The ``*.mcap`` logs of a folder, sorted; CattrajError for a missing folder or one without logs."""
+    root = Path(logs_dir)
+    if not root.is_dir():
+        raise CattrajError(f"log folder {root} does not exist or is not a folder")
+    paths = sorted(root.glob("*.mcap"))
+    if not paths:
+        raise CattrajError(f"no logs (*.mcap) in {root}")
+    return paths
+
+
+def splits_present(logs_dir: Path | str) -> dict[str, tuple[int, int]]:
+    """split -> (logs, challenge targets) over the logs of a folder that hold challenge tokens
+    (read from the headers; used for error messages)."""
+    from cattraj.logformat import read_header
+
+    out: dict[str, tuple[int, int]] = {}
+    for path in log_paths(logs_dir):
+        header = read_header(path)
+        if not header.prediction_tokens:
+            continue
+        for split in header.splits:
+            logs, count = out.get(split, (0, 0))
+            out[split] = (logs + 1, count + len(header.prediction_tokens))
+    return {s: out[s] for s in sorted(out, key=lambda s: (SPLIT_NAMES.index(s) if s in SPLIT_NAMES else 99, s))}
+
+
+def _describe_splits(logs_dir: Path | str) -> str:
+    present = splits_present(logs_dir)
+    if not present:
+        return "no log there holds challenge targets"
+    return "splits with targets there: " + ", ".join(f"{s} ({n} logs, {c} targets)" for s, (n, c) in present.items())
+
+
+def resolve_selection(split: str | None, targets: str | None, logs_dir: Path | str | None = None
+                      ) -> tuple[str, str | None]:
+    """``(target mode, split)`` from ``--split`` / ``--targets``: exactly one must be given.
+
+    Raises:
+        CattrajError: both or neither given (the message lists the splits present in ``logs_dir``
+            when it is given), an unknown ``targets`` rule, or an unknown split name.
+    """
+    if split is not None and targets is not None:
+        raise CattrajError(f"give either --split (the challenge targets of a split) or --targets "
+                           f"{'|'.join(RULE_TARGETS)} (targets by rule), not both (got --split {split} "
+                           f"--targets {targets})")
+    if targets is not None:
+        if targets not in RULE_TARGETS:
+            raise CattrajError(f"--targets {targets!r}: expected one of {', '.join(RULE_TARGETS)} "
+                               "(for a challenge split use --split NAME)")
+        return targets, None
+    if split is None:
+        where = f"; {_describe_splits(logs_dir)}" if logs_dir is not None else ""
+        raise CattrajError(f"choose the targets: --split NAME (one of {', '.join(SPLIT_NAMES)}) or "
+                           f"--targets {'|'.join(RULE_TARGETS)}{where}")
+    check_split(split)
+    return "split", split
+
+
+def sample_config_for(predictor: object) -> SampleConfig:
+    """The :class:`SampleConfig` a predictor's samples are built with.
+
+    ``predictor.sample_config`` when it is one (else the default); rasters only when
+    ``predictor.needs_raster`` is true, with the config's ``raster_spec`` or else
+    ``predictor.raster_spec``; a predictor that needs rasters but names no spec is an error.
+    """
+    cfg = getattr(predictor, "sample_config", None)
+    cfg = cfg if isinstance(cfg, SampleConfig) else SampleConfig()
+    if not getattr(predictor, "needs_raster", False):
+        return replace(cfg, raster_spec=None)
+    spec = cfg.raster_spec if cfg.raster_spec is not None else getattr(predictor, "raster_spec", None)
+    if spec is None:
+        raise CattrajError(f"predictor {getattr(predictor, 'name', predictor)!r} needs rasters but carries "
+                           "no raster spec (sample_config.raster_spec or raster_spec)")
+    return replace(cfg, raster_spec=spec)
+
+
+def _concat(parts: Sequence[SampleMetrics]) -> SampleMetrics:
+    first = parts[0]
+    cat = np.concatenate
+    return SampleMetrics(
+        tuple(t for p in parts for t in p.instance_tokens), tuple(t for p in parts for t in p.sample_tokens),
+        tuple(t for p in parts for t in p.class_names), first.ks, first.tolerance,
+        cat([p.num_modes for p in parts]), cat([p.min_ade for p in parts]), cat([p.min_fde for p in parts]),
+        cat([p.miss for p in parts]), cat([p.offroad for p in parts]))
+
+
+def _open_dataset(logs_dir: Path | str, mode: str, split: str | None, config: SampleConfig,
+                  raster_cache_dir: Path | str | None) -> Any:
+    from cattraj.dataset import LogDataset
+
+    log_paths(logs_dir)  # the folder's own errors first
+    try:
+        return LogDataset(logs_dir, mode, split, config, raster_cache_dir=raster_cache_dir)
+    except CattrajError:
+        if mode != "split":
+            raise
+        present = splits_present(logs_dir)  # a bad log raises its own error here
+        if split in present:
+            raise  # the split has targets: the error was about something else
+        raise CattrajError(f"split {split!r} has no targets in the {len(log_paths(logs_dir))} logs of "
+                           f"{logs_dir}; {_describe_splits(logs_dir)}") from None
+
+
+def _format_version(paths: Sequence[str], hook: Any) -> str:
+    """Call the predictor's ``check_compatible`` on every header; the logs' format version."""
+    from cattraj.logformat import LOG_FORMAT_VERSION, SUPPORTED_VERSIONS, read_header
+
+    if hook is None and len(SUPPORTED_VERSIONS) == 1:
+        return LOG_FORMAT_VERSION  # the reader refused any other version already
+    versions = []
+    for p in paths:
+        header = read_header(Path(p))
+        if hook is not None:
+            hook(header)
+        versions.append(header.format_version)
+    return ",".join(sorted(set(versions)))
+
+
+class _Bar:
+    """A rich progress bar over targets on stderr, or nothing (disabled, or stderr not a terminal)."""
+
+    def __init__(self, total: int, enabled: bool | None) -> None:
+        self._bar, self._task = None, None
+        if enabled is None:
+            enabled = sys.stderr.isatty()
+        if enabled and total:
+            from rich.console import Console
+            from rich.progress import BarColumn, MofNCompleteColumn, Progress, TimeRemainingColumn
+
+            self._bar = Progress("evaluating", BarColumn(), MofNCompleteColumn(), TimeRemainingColumn(),
+                                 console=Console(stderr=True), transient=True)
+            self._task = self._bar.add_task("eval", total=total)
+
+    def __enter__(self) -> "_Bar":
+        if self._bar is not None:
+            self._bar.start()
+        return self
+
+    def advance(self, n: int) -> None:
+        if self._bar is not None:
+            self._bar.advance(self._task, n)
+
+    def __exit__(self, *exc: Any) -> None:
+        if self._bar is not None:
+            self._bar.stop()
+
+
+def evaluate_logs(logs_dir: Path | str, predictor: Any, split: str | None = None, targets: str | None = None,
+                  batch_size: int = DEFAULT_BATCH_SIZE, progress: bool | None = False, *, workers: int = 0,
+                  device: torch.device | str | None = None, model_name: str | None = None,
+                  raster_cache_dir: Path | str | None = None) -> EvalResult:
+    """Evaluate ``predictor`` on the targets of the logs in ``logs_dir`` (no file is written).
+
+    Args:
+        logs_dir: folder of ``*.mcap`` logs (one per scene).
+        predictor: anything following :class:`cattraj.predictors.base.Predictor` (see the module
+            docstring for its optional ``needs_raster``, ``sample_config``, ``check_compatible``).
+        split / targets: the selection; exactly one (see :func:`resolve_selection`).
+        batch_size: targets per forward pass; workers: DataLoader worker processes (0 = in process).
+        progress: a progress bar on stderr (None: when stderr is a terminal).
+        device: where batches go (default: ``predictor.device``, else cpu).
+        model_name: the name in outputs (default ``predictor.name``).
+        raster_cache_dir: on-disk raster cache (only used when rasters are rendered).
+    Raises:
+        CattrajError: bad selection, folder or log, a log the predictor refuses, no targets, or an
+            invalid prediction (the message names the target).
+    """
+    from torch.utils.data import BatchSampler, DataLoader, SequentialSampler
+
+    t_start = time.perf_counter()
+    if not isinstance(batch_size, int) or batch_size < 1:
+        raise CattrajError(f"--batch-size must be an integer >= 1, got {batch_size!r}")
+    if not isinstance(workers, int) or workers < 0:
+        raise CattrajError(f"--workers must be an integer >= 0, got {workers!r}")
+    mode, split = resolve_selection(split, targets, logs_dir)
+    config = sample_config_for(predictor)
+    dev = torch.device(device) if device is not None else torch.device(getattr(predictor, "device", "cpu"))
+    ds = _open_dataset(logs_dir, mode, split, config, raster_cache_dir)
+    hook = getattr(predictor, "check_compatible", None)
+    version = _format_version(ds.log_paths, hook if callable(hook) else None)
+    t_index = time.perf_counter() - t_start
+
+    sampler = BatchSampler(SequentialSampler(range(len(ds))), batch_size, drop_last=False)
+    loader = DataLoader(ds, batch_sampler=sampler, collate_fn=ds.collate_fn, num_workers=workers,
+                        pin_memory=dev.type == "cuda")
+    if isinstance(predictor, torch.nn.Module):
+        predictor.eval()
+    parts: list[SampleMetrics] = []
+    trajectories: list[np.ndarray] = []
+    probabilities: list[np.ndarray] = []
+    t_predict = t_metrics = 0.0
+    name = model_name or str(getattr(predictor, "name", type(predictor).__name__))
+    with _Bar(len(ds), progress) as bar:
+        # The loader yields batches in the sampler's order (workers too), so ``index`` names each
+        # batch's dataset rows: the ground truth is read from the full scene at those rows.
+        for index, batch in zip(sampler, loader):
+            t0 = time.perf_counter()
+            with torch.inference_mode():
+                out = predictor.predict(batch.to(dev, non_blocking=True))
+            if not isinstance(out, PredictionOutput):
+                raise CattrajError(f"predictor {name!r} returned {type(out).__name__}, not a PredictionOutput")
+            traj, probs = global_predictions(out, batch)  # float64, global frame (synchronises a GPU)
+            t1 = time.perf_counter()
+            gts, maps = [], []
+            for j, i in enumerate(index):
+                scene, ann = ds.scene(int(ds.log_index[i])), int(ds.ann_index[i])
+                if scene.instance_tokens[int(scene.ann_instance[ann])] != batch.instance_tokens[j]:
+                    raise RuntimeError(f"batch row {j} is not dataset row {i} (loader order changed)")
+                gts.append(future_positions(scene, ann, HORIZON_S))
+                maps.append(scene.map)
+            parts.append(compute_sample_metrics(list(traj), list(probs), gts, maps, batch.instance_tokens,
+                                                batch.sample_tokens, batch.class_names))
+            trajectories.extend(traj)
+            probabilities.extend(probs)
+            t_predict += t1 - t0
+            t_metrics += time.perf_counter() - t1
+            bar.advance(len(index))
+    report = aggregate(_concat(parts))
+    timings = {"index": t_index, "predict": t_predict, "metrics": t_metrics,
+               "total": time.perf_counter() - t_start}
+    return EvalResult(model=name, split=split, targets=mode, format_version=version, report=report,
+                      trajectories=trajectories, probabilities=probabilities, num_logs=len(ds.log_paths),
+                      timings=timings)
+
+
+def run_eval(logs: Path | str, model: str, out: Path | str, split: str | None = None,
+             targets: str | None = None, device: str = "auto", batch_size: int = DEFAULT_BATCH_SIZE,
+             workers: int = 0, progress: bool | None = None, echo: bool = True) -> EvalResult:
+    """``cattraj eval``: evaluate ``model`` (``cv``, ``oracle`` or ``PATH.pt``) on the logs in ``logs``,
+    write ``predictions.json``, ``metrics.json`` and ``samples.csv`` into ``out`` and print the table.
+
+    Every input is checked before anything is written; on any error no output file appears.
+    """
+    from cattraj.evaluation_output import check_out_dir, format_table, write_outputs
+    from cattraj.predictors.base import load_predictor
+
+    check_out_dir(out)
+    log_paths(logs)
+    resolve_selection(split, targets, logs)
+    dev = resolve_device(device)
+    if model.endswith(".pt") and not Path(model).is_file():
+        raise CattrajError(f"--model {model}: checkpoint file not found")
+    predictor = load_predictor(model, dev)
+    result = evaluate_logs(logs, predictor, split=split, targets=targets, batch_size=batch_size,
+                           progress=progress, workers=workers, device=dev, model_name=model)
+    write_outputs(result, out)
+    if echo:
+        print(format_table(result))
+        t = result.timings
+        print(f"{result.num_samples} targets from {result.num_logs} logs in {t['total']:.2f} s on {dev} "
+              f"({1e3 * t['total'] / result.num_samples:.2f} ms/target: index {t['index']:.2f} s, predict "
+              f"{t['predict']:.2f} s, metrics {t['metrics']:.2f} s); wrote {Path(out)}", file=sys.stderr)
+    return result
