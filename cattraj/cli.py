@@ -81,6 +81,26 @@ def info(
     run_info(log=log, as_json=as_json)
 
 
+@app.command("eval")
+def eval_cmd(
+    logs: Path = typer.Argument(..., help="Folder of cattraj .mcap logs (one per scene)."),
+    model: str = typer.Option("cv", "--model", help="cv, oracle, or a checkpoint PATH.pt."),
+    out: Path = typer.Option(..., "--out", help="Folder for predictions.json, metrics.json, samples.csv."),
+    split: Optional[str] = typer.Option(None, "--split", help="The challenge targets of this split "
+                                        "(mini_train, mini_val, train, train_val, val)."),
+    targets: Optional[str] = typer.Option(None, "--targets", help="Targets by rule instead of --split: "
+                                          "moving (moving vehicles) or all (six classes); full 6 s future."),
+    device: str = typer.Option("auto", "--device", help="auto (cuda if available), cpu or cuda."),
+    batch_size: int = typer.Option(64, "--batch-size", help="Targets per forward pass."),
+    workers: int = typer.Option(0, "--workers", help="DataLoader worker processes (0 = in process)."),
+) -> None:
+    """Evaluate a model on logs: nuScenes submission, devkit-exact metrics (overall and per class)."""
+    from cattraj.evaluation import run_eval
+
+    run_eval(logs=logs, model=model, out=out, split=split, targets=targets, device=device,
+             batch_size=batch_size, workers=workers)
+
+
 @app.command("compare")
 def compare_cmd(
     new: Path = typer.Argument(..., help="Fresh metrics.json."),
