@@ -277,8 +277,11 @@ def test_format_traps(tables: dict, synth_root: Path) -> None:
         w, h = CANVAS_EDGE[sample_loc[a["sample_token"]]]
         assert 0 < a["translation"][0] < w and 0 < a["translation"][1] < h
         assert abs(np.linalg.norm(a["rotation"]) - 1) < 1e-6 and min(a["size"]) > 0
-    for e in tables["ego_pose"]:
-        assert 0 < e["translation"][0] and 0 < e["translation"][1]
+    ego = {e["token"]: e for e in tables["ego_pose"]}
+    for sd in tables["sample_data"]:
+        w, h = CANVAS_EDGE[sample_loc[sd["sample_token"]]]
+        x, y, _ = ego[sd["ego_pose_token"]]["translation"]
+        assert 0 < x < w and 0 < y < h and sd["is_key_frame"] and sd["timestamp"] == ego[sd["ego_pose_token"]]["timestamp"]
 
 
 # ---------------------------------------------------------------------------- determinism, input

@@ -144,9 +144,6 @@ class Network:
     kerbs: list[tuple[int, int]]  # (road idx, side +1 left / -1 right of a->b): places for objects
     builder: MapBuilder
 
-    def lane_at_road(self, road: int) -> list[int]:
-        return [ln.idx for ln in self.lanes if ln.road == road]
-
 
 def _polyline(points: list[tuple[float, float]]) -> tuple[np.ndarray, np.ndarray]:
     dedup = [points[0]] + [p for q, p in zip(points, points[1:]) if math.hypot(p[0] - q[0], p[1] - q[1]) > 1e-6]

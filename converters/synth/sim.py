@@ -237,13 +237,24 @@ class _World:
             dyaw = math.atan(-v.lc_d0 * _smooth_d(u) / v.lc_dur)
         v.x, v.y, v.yaw = x - lat * math.sin(yaw), y + lat * math.cos(yaw), yaw + dyaw
 
-    def conflict(self, j: int, arm_in: int, kind: str) -> bool:
-        """Is there traffic a vehicle from ``arm_in`` must wait for (``far`` turn or ``stop`` sign)?"""
-        key = (j, arm_in, kind)
+    def conflict(self, j: int, arm_in: int, kind: str, arm_out: int = -1) -> bool:
+        """Is there traffic a vehicle from ``arm_in`` must wait for?
+
+        ``far``: a far-side turn yields to oncoming traffic that goes straight or turns near.
+        ``stop``: after a stop sign, a far turn or crossing waits for every other approach.
+        ``stop_near``: a near-side turn from a stop sign waits only for the traffic that goes
+        straight into its exit arm ``arm_out``.
+        """
+        key = (j, arm_in, kind, arm_out)
         if key in self._conflict_cache:
             return self._conflict_cache[key]
         jn = self.net.junctions[j]
-        arms = [(arm_in + 2) % 4] if kind == "far" else [a for a in jn.incoming if a != arm_in]
+        if kind == "far":
+            arms = [(arm_in + 2) % 4]
+        elif kind == "stop_near":
+            arms = [(arm_out + 2) % 4]
+        else:
+            arms = [a for a in jn.incoming if a != arm_in]
         hit = False
         for a in arms:
             for li in jn.incoming.get(a, []):
@@ -251,9 +262,11 @@ class _World:
                 for o in self.occ.get(li, ()):
                     togo = ln.length - o.s
                     if (o.v > 1.0 and togo < 4.5 * o.v) or (togo < 6.0 and o.v > 0.3):
-                        if kind == "far" and o.route and o.route[0] >= 0 and not self.lanes[o.route[0]].maneuver == "straight" \
-                                and not self.lanes[o.route[0]].near_turn:
+                        move = self.lanes[o.route[0]] if o.route and o.route[0] >= 0 else None
+                        if kind == "far" and move is not None and move.maneuver != "straight" and not move.near_turn:
                             continue  # opposing far turn: no conflict
+                        if kind == "stop_near" and move is not None and move.arm_to != arm_out:
+                            continue  # not heading into our exit
                         hit = True
                         break
                 if hit:
@@ -266,6 +279,8 @@ class _World:
                 if kind == "far" and cl.arm_from != (arm_in + 2) % 4:
                     continue
                 if kind == "stop" and cl.arm_from == arm_in:
+                    continue
+                if kind == "stop_near" and (cl.arm_to != arm_out or cl.arm_from == arm_in):
                     continue
                 if self.occ.get(c):
                     hit = True
@@ -360,9 +375,10 @@ class _World:
             self._why = "stop_sign"
             if v.stop_done == ln.idx:
                 return None
-            if n_e == 0 and line - v.l / 2 < 2.0 and v.v < 0.4:
+            if n_e == 0 and line - v.l / 2 < v.s0 + 1.5 and v.v < 0.4:  # halted at the line
                 v.stop_wait += DT
-                if v.stop_wait >= 1.0 and not self.conflict(ln.to_j, ln.arm_to, "stop"):
+                kind = "stop_near" if conn.near_turn else "stop"
+                if v.stop_wait >= 1.0 and not self.conflict(ln.to_j, ln.arm_to, kind, conn.arm_to):
                     v.stop_done = ln.idx
                     return None
             return line
