@@ -79,7 +79,7 @@ class ClassAwareAttentionModel(nn.Module):
             enc = encoder(batch.nbr_hist.reshape(B * N, H, S),
                           (batch.nbr_hist_mask & batch.nbr_mask.unsqueeze(-1)).reshape(B * N, H))
             h_att, w_dist, w_area = self.attention(
-                enc.view(B, N, -1), batch.nbr_mask, batch.target_hist[:, -1, :2], batch.nbr_pos,
+                enc.view(B, N, enc.shape[-1]), batch.nbr_mask, batch.target_hist[:, -1, :2], batch.nbr_pos,
                 batch.target_size, batch.nbr_size)
             parts.append(h_att)
         if self.cfg.target_properties:

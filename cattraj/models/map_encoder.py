@@ -59,8 +59,13 @@ def load_backbone_weights(net: nn.Module, path: Path) -> None:
         state = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as err:  # torch raises several types for a corrupt or foreign file
         raise CattrajError(f"model.map.pretrained_path: {path} is not a torch state dict ({err})") from None
+    if not isinstance(state, dict):
+        raise CattrajError(f"model.map.pretrained_path: {path} holds a {type(state).__name__}, not a state dict")
     state = {k: v for k, v in state.items() if not k.startswith("fc.")}
-    missing, unexpected = net.load_state_dict(state, strict=False)
+    try:
+        missing, unexpected = net.load_state_dict(state, strict=False)
+    except RuntimeError as err:  # shape mismatches
+        raise CattrajError(f"model.map.pretrained_path: {path} does not fit the backbone ({err})") from None
     if missing or unexpected:
         raise CattrajError(f"model.map.pretrained_path: {path} does not fit the backbone "
                            f"(missing {missing[:3]}, unexpected {unexpected[:3]})")
