@@ -52,9 +52,9 @@ def register_model(name: str, description: str = "") -> Callable[[Builder], Buil
 
 def _load_builtins() -> None:
     if not _loaded["builtins"]:
-        _loaded["builtins"] = True
-        for module in _BUILTIN_MODULES:
+        for module in _BUILTIN_MODULES:  # a module imported before is not run (nor registered) again
             importlib.import_module(module)
+        _loaded["builtins"] = True
 
 
 def get_model_builder(name: str) -> Builder:
