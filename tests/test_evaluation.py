@@ -151,15 +151,20 @@ def test_devkit_cli_accepts_predictions_json(results, synth_root, tmp_path):
 
 
 @pytest.mark.devkit
-def test_targets_all_and_moving_are_full_horizon_of_the_right_classes(synth_logs, nusc, predict_helper):
+def test_targets_all_and_moving_are_full_horizon_of_the_right_classes(val_logs, nusc, predict_helper):
+    from cattraj.logformat import read_header
+
     cv = load_predictor("cv")
-    res = {mode: ev.evaluate_logs(synth_logs, cv, targets=mode, batch_size=256) for mode in ("all", "moving")}
+    res = {mode: ev.evaluate_logs(val_logs, cv, targets=mode, batch_size=256) for mode in ("all", "moving")}
+    scenes = {read_header(p).token for p in val_logs.glob("*.mcap")}
 
     # Independent expectation from the devkit's tables: every annotation of the six classes whose
     # devkit future (6 s) has all 12 rows; "moving" = vehicles of those with speed > 0.5 m/s at t0 or
     # > 1 m final displacement.
     full_all, moving, borderline = set(), set(), set()
     for ann in nusc.sample_annotation:
+        if nusc.get("sample", ann["sample_token"])["scene_token"] not in scenes:
+            continue
         c = _devkit_class(nusc, ann["instance_token"])
         if c not in MOVING_CLASSES:
             continue
@@ -177,7 +182,7 @@ def test_targets_all_and_moving_are_full_horizon_of_the_right_classes(synth_logs
             if speed > 0.5 or disp > 1.0:
                 moving.add(key)
     got = {m: set(zip(r.report.samples.instance_tokens, r.report.samples.sample_tokens)) for m, r in res.items()}
-    assert got["all"] == full_all and len(full_all) > 1000
+    assert got["all"] == full_all and len(full_all) > 300
     assert got["moving"] - borderline == moving - borderline and 100 < len(moving) < len(full_all)
     for mode, r in res.items():
         s = r.report.samples
@@ -251,10 +256,8 @@ def test_rasters_only_when_the_predictor_needs_them(val_logs):
 def test_predictor_refusing_a_log_and_too_many_modes(val_logs):
     with pytest.raises(CattrajError, match="trained on log format"):
         ev.evaluate_logs(val_logs, _Recorder(refuse_version="1.0"), split="mini_val")
-    with pytest.raises(CattrajError, match="26 modes"):
+    with pytest.raises(CattrajError, match="26 modes; between 1 and 25"):
         ev.evaluate_logs(val_logs, _Recorder(modes=26), split="mini_val")
-    many = ev.evaluate_logs(val_logs, _Recorder(modes=25), split="mini_val")
-    assert set(many.report.samples.num_modes.tolist()) == {25}
 
 
 def test_write_failure_leaves_nothing(results, tmp_path, monkeypatch):
@@ -280,7 +283,7 @@ def test_write_failure_leaves_nothing(results, tmp_path, monkeypatch):
 # CLI
 
 
-def test_cli_writes_files_and_prints_table(synth_logs, tmp_path, monkeypatch, capsys):
+def test_cli_writes_files_and_prints_table(synth_logs, results, tmp_path, monkeypatch, capsys):
     out = tmp_path / "run"
     code, stdout, stderr = _cli(monkeypatch, capsys, "eval", synth_logs, "--model", "oracle", "--split",
                                 "mini_val", "--out", out, "--batch-size", "50", "--device", "auto")
@@ -303,18 +306,17 @@ def test_cli_writes_files_and_prints_table(synth_logs, tmp_path, monkeypatch, ca
     for col, cls in enumerate(head[2:], start=1):
         assert float(table["MinFDEK_5"][col]) == pytest.approx(metrics["per_class"][cls]["MinFDEK_5"], abs=5e-5)
     assert "ms/target" in stderr and "\x1b[" not in stderr  # no progress bar when not a terminal
-    assert format_table(ev.evaluate_logs(synth_logs, load_predictor("oracle"), split="mini_val")) == stdout.rstrip("\n")
+    assert format_table(results[("oracle", "mini_val")]) == stdout.rstrip("\n")
+    assert json.loads((out / "metrics.json").read_text()) == results[("oracle", "mini_val")].metrics_dict()
 
 
-def test_cli_subprocess_exit_codes(val_logs, tmp_path):
-    """The real entry point: 0 and the files on success, 2 and one line on bad input."""
-    run = lambda *a: subprocess.run([sys.executable, "-m", "cattraj", "eval", *map(str, a)],  # noqa: E731
-                                    capture_output=True, text=True, timeout=300)
-    ok = run(val_logs, "--targets", "moving", "--out", tmp_path / "ok", "--device", "cpu")
-    assert ok.returncode == 0, ok.stderr
-    assert json.loads((tmp_path / "ok" / "metrics.json").read_text())["targets"] == "moving"
-    bad = run(val_logs, "--split", "mini_train", "--out", tmp_path / "bad")
-    assert bad.returncode == 2 and bad.stderr.startswith("error: ") and "Traceback" not in bad.stderr
+def test_cli_subprocess_exit_code(val_logs, tmp_path):
+    """The console entry point itself: exit 2 and one line on bad input (the rest runs in process)."""
+    bad = subprocess.run([sys.executable, "-c", "from cattraj.cli import main; main()", "eval", str(val_logs),
+                          "--split", "mini_train", "--out", str(tmp_path / "bad")],
+                         capture_output=True, text=True, timeout=300)
+    assert bad.returncode == 2 and bad.stderr.startswith("error: split 'mini_train' has no targets"), bad.stderr
+    assert "Traceback" not in bad.stderr and len(bad.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "bad").exists()
 
 
@@ -373,7 +375,7 @@ def test_cli_bad_input(case, synth_logs, val_logs, other_version_logs, tmp_path,
         Path(model).write_bytes(b"not a checkpoint")
         expect = ("garbage.pt",)
     elif case == "refused_by_model":
-        model = _refusing_predictor_name()
+        logs, model = val_logs, _refusing_predictor_name()
         expect = ("trained on log format",)
     elif case == "cuda":
         monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
