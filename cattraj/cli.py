@@ -94,7 +94,10 @@ def eval_cmd(
     batch_size: int = typer.Option(64, "--batch-size", help="Targets per forward pass."),
     workers: int = typer.Option(0, "--workers", help="DataLoader worker processes (0 = in process)."),
 ) -> None:
-    """Evaluate a model on logs: nuScenes submission, devkit-exact metrics (overall and per class)."""
+    """Evaluate a model on logs: nuScenes submission, devkit-exact metrics (overall and per class).
+
+    Give exactly one of --split (the challenge targets) or --targets (by rule).
+    """
     from cattraj.evaluation import run_eval
 
     run_eval(logs=logs, model=model, out=out, split=split, targets=targets, device=device,
