@@ -1,0 +1,5 @@
+"""``python -m cattraj`` runs the CLI."""
+
+from cattraj.cli import main
+
+main()
