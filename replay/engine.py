@@ -298,7 +298,6 @@ class ReplayEngine:
                 nbr_centers=np.asarray(past.ann_translation, np.float64)[nbr],
                 nbr_sizes_lwh=size[:, [1, 0, 2]], nbr_yaws=yaw_all[nbr],
                 attention_distance=att_d, attention_area=att_a,
-                metrics=None if sc is None else sc.metrics,
-                off_road_modes=() if sc is None else sc.off_road_modes))
+                metrics=None if sc is None else sc.metrics))
         return frames, records
 

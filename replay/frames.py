@@ -33,6 +33,9 @@ class LogSoFar:
         self._prev: list[int] = []
         self._next_tokens: list[str] = []
         self._instance: list[int] = []
+        self._tokens: list[str] = []
+        self._visibility: list[str] = []
+        self._attributes: list[tuple[str, ...]] = []
         self._scene: Scene | None = None
 
     @property
@@ -57,6 +60,9 @@ class LogSoFar:
             self._prev.append(prev)
             self._next_tokens.append(rec.ann_next_tokens[j])
             self._instance.append(inst)
+        self._tokens.extend(rec.ann_tokens)
+        self._visibility.extend(rec.ann_visibility)
+        self._attributes.extend(rec.ann_attributes)
         self._records.append(rec)
         self._scene = None
 
@@ -85,15 +91,15 @@ class LogSoFar:
             ego_translation=np.stack([r.ego_translation for r in recs]).astype(np.float64),
             ego_rotation=np.stack([r.ego_rotation for r in recs]).astype(np.float64),
             instance_tokens=h.instance_tokens, instance_categories=h.instance_categories,
-            ann_tokens=tuple(t for r in recs for t in r.ann_tokens),
+            ann_tokens=tuple(self._tokens),
             ann_sample=np.repeat(np.arange(len(recs), dtype=np.int32), counts),
             ann_instance=np.array(self._instance, np.int32),
             ann_translation=cat("ann_translation", (3,), np.float64),
             ann_size=cat("ann_size", (3,), np.float64),
             ann_rotation=cat("ann_rotation", (4,), np.float64),
             ann_prev=np.array(self._prev, np.int32), ann_next=nxt,
-            ann_visibility=tuple(v for r in recs for v in r.ann_visibility),
-            ann_attributes=tuple(v for r in recs for v in r.ann_attributes),
+            ann_visibility=tuple(self._visibility),
+            ann_attributes=tuple(self._attributes),
             ann_num_lidar_pts=cat("ann_num_lidar_pts", (), np.int32),
             ann_num_radar_pts=cat("ann_num_radar_pts", (), np.int32),
             prediction_tokens=pred, splits=h.splits, map=h.map, description=h.description,

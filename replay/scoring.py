@@ -17,7 +17,6 @@ from cattraj.batch import FUT_STEPS
 from cattraj.metrics.aggregate import SampleMetrics, compute_sample_metrics
 from cattraj.metrics.ground_truth import future_positions
 from cattraj.metrics.miss_rate import DEFAULT_TOLERANCE
-from cattraj.metrics.offroad import offroad_modes
 from cattraj.metrics.ranking import DEFAULT_KS
 from cattraj.scene import Scene
 
@@ -30,7 +29,6 @@ class TargetScore:
     """One scored target's figures at one sample (what the viewer shows)."""
 
     metrics: dict[str, float]
-    off_road_modes: tuple[int, ...]
 
 
 class Scorer:
@@ -63,7 +61,7 @@ class Scorer:
         """Metrics of B targets that have a full future (``gts`` ``(B, T, 2)`` global).
 
         Returns the devkit-exact records and, per target, the viewer's figures (``minADE_5``,
-        ``minFDE_5``, ``miss_5``, ``offroad_rate`` and the off-road mode indices).
+        ``minFDE_5``, ``miss_5``, ``offroad_rate``).
         """
         rec = compute_sample_metrics(list(trajectories), list(probabilities), list(gts),
                                      [self.full.map] * len(gts), list(instance_tokens),
@@ -71,11 +69,9 @@ class Scorer:
         k5 = self.ks.index(5) if 5 in self.ks else len(self.ks) - 1
         scores = []
         for i in range(len(rec)):
-            off = rec.offroad[i]
-            modes = tuple(np.flatnonzero(offroad_modes(trajectories[i], self.full.map)).tolist()) if off > 0 else ()
             m = {"minADE_5": float(rec.min_ade[i, k5]), "minFDE_5": float(rec.min_fde[i, k5]),
-                 "miss_5": float(rec.miss[i, k5]), "offroad_rate": float(off)}
-            scores.append(TargetScore(m, modes))
+                 "miss_5": float(rec.miss[i, k5]), "offroad_rate": float(rec.offroad[i])}
+            scores.append(TargetScore(m))
             self._sums["MinADEK_5"] += m["minADE_5"]
             self._sums["MinFDEK_5"] += m["minFDE_5"]
             self._sums["MissRateTopK_2_5"] += m["miss_5"]

@@ -177,3 +177,15 @@ class RasterPredictor(AttentionPredictor):
         shift = batch.raster.float().mean(dim=(1, 2, 3)) / 255.0  # (B,)
         out.trajectories = out.trajectories + shift[:, None, None, None]
         return out
+
+
+def column_values_static(path: Path, entity: str, column: str) -> object:
+    """The value of one static component column of one entity (None when absent)."""
+    from rerun.chunk import RrdReader
+
+    for ch in RrdReader(str(path)).stream():
+        if ch.entity_path == entity and ch.is_static:
+            batch = ch.to_record_batch()
+            if column in batch.schema.names:
+                return batch.column(batch.schema.names.index(column)).to_pylist()[-1]
+    return None

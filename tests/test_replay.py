@@ -426,3 +426,32 @@ def test_replay_without_a_viewer_never_imports_rerun(road_log, tmp_path):
     assert "need rerun-sdk" in out.stderr
     assert (tmp_path / "p.jsonl").exists() and (tmp_path / "m" / "metrics.json").exists()
     assert not (tmp_path / "x.rrd").exists()
+
+
+def test_a_synthetic_scene_replays_headless_to_a_verified_recording(synth_logs, tmp_path, capsys):
+    """The shared synthetic dataset's first log, through the command, with no display: a verified
+    .rrd whose world entities have one row per sample and whose challenge targets each have one
+    prediction row per token."""
+    from rerun.chunk import RrdReader
+
+    log = sorted(synth_logs.glob("*.mcap"))[0]
+    scene = read_scene(log)
+    assert scene.prediction_tokens, "the synthetic scene has challenge tokens"
+    out = tmp_path / "synth.rrd"
+    code, err = cli(["replay", str(log), "--model", "cv", "--rate", "0", "--device", "cpu", "--targets", "split",
+                     "--save", str(out), "--metrics-out", str(tmp_path / "m")], capsys)
+    assert code == 0, err
+    assert "samples/s" in err and "real-time factor" in err
+    r = RrdReader(str(out))
+    assert len(r.recordings()) == 1 and len(r.blueprints()) == 1
+    rows = rows_per_entity(out)
+    assert rows[layout.EGO] == rows[layout.AGENTS] == scene.num_samples
+    per_instance: dict[str, int] = {}
+    for tok in scene.prediction_tokens:
+        inst = tok.split("_")[0]
+        per_instance[inst] = per_instance.get(inst, 0) + 1
+    for inst, n in per_instance.items():
+        assert rows[layout.pred_path(inst)] == n
+    rerun_cli(["rrd", "verify", str(out)], tmp_path / "home", check=True)
+    written = json.loads((tmp_path / "m" / "metrics.json").read_text())
+    assert written["num_samples"] == len(scene.prediction_tokens)

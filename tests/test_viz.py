@@ -17,7 +17,7 @@ import pytest
 
 from cattraj.classes import CLASS_GROUPS, CLASS_INDEX
 from cattraj.errors import CattrajError
-from replay_helpers import RERUN, column_values, road_scene, rows_per_entity
+from replay_helpers import RERUN, column_values, column_values_static, road_scene, rows_per_entity
 from viz import layout, style
 from viz.records import AgentsFrame, SampleFrame, TargetFrame
 
@@ -68,7 +68,7 @@ def test_layout_paths_are_safe_and_recording_id_is_deterministic():
     assert layout.path_part("a b/c.d") == "a_b_c_d"
     assert layout.pred_path("0fe3") == "/world/targets/0fe3/pred"
     assert layout.raster_path("x/y") == "/targets/x_y/raster"
-    assert layout.attention_class_path("t", "area", "car") == "/targets/t/attention/by_class/area/car"
+    assert layout.attention_class_path("t", "area") == "/targets/t/attention/by_class/area"
     assert layout.recording_id("scene-0061", "runs/m.pt", "r1") == "scene-0061-runs_m_pt-r1"
 
 
@@ -116,7 +116,7 @@ def _target(token: str, s: int, with_attention: bool, scored: bool, miss: bool) 
         attention_area=np.array([0.4, 0.6]) if with_attention else None,
         metrics={"minADE_5": 1.0 + s, "minFDE_5": 2.0 + s, "miss_5": 1.0 if miss else 0.0,
                  "offroad_rate": 1 / 3 if miss else 0.0} if scored else None,
-        off_road_modes=(2,) if miss else ())
+        )
 
 
 def _frames(with_attention: bool = True) -> list[SampleFrame]:
@@ -167,7 +167,7 @@ def test_recorder_writes_the_layout_one_row_per_sample(tmp_path):
     assert rows[layout.raster_path("inst0")] == 4
     assert rows[layout.attention_bar_path("inst0", "distance")] == 4
     assert rows[layout.attention_boxes_path("inst0", "area")] == 4
-    assert rows[layout.attention_class_path("inst0", "distance", "pedestrian")] == 4
+    assert rows[layout.attention_class_path("inst0", "distance")] == 4
     assert rows[layout.target_metric_path("inst0", "minADE_5")] == 2  # scored in samples 0, 1 only
     assert layout.target_metric_path("inst9", "minADE_5") not in paths
     for name in layout.RUNNING_METRICS:
@@ -197,9 +197,14 @@ def test_recorder_values_follow_the_frames(tmp_path):
     assert [len(v[0]) for _, v in gt] == [13, 12, 11, 10]
     bars = column_values(out, layout.attention_bar_path("inst0", "distance"), "BarChart:values")
     assert bars  # values are stored as a tensor struct; the per-class sums carry the numbers
-    ped = column_values(out, layout.attention_class_path("inst0", "distance", "pedestrian"), "Scalars:scalars")
-    car = column_values(out, layout.attention_class_path("inst0", "distance", "car"), "Scalars:scalars")
-    assert [v for _, v in ped] == [[pytest.approx(1.0)]] * 4 and [v for _, v in car] == [[0.0]] * 4
+    sums = column_values(out, layout.attention_class_path("inst0", "distance"), "Scalars:scalars")
+    want = [0.0] * len(CLASS_GROUPS)
+    want[CLASS_INDEX["pedestrian"]] = 1.0
+    assert [s for s, _ in sums] == [0, 1, 2, 3]
+    for _, v in sums:
+        assert v == pytest.approx(want)
+    names = column_values_static(out, layout.attention_class_path("inst0", "area"), "SeriesLines:names")
+    assert names == [f"area: {c}" for c in CLASS_GROUPS]
     img = column_values(out, layout.raster_path("inst0"), "Image:buffer")
     assert [s for s, _ in img] == [0, 1, 2, 3]
     boxes = column_values(out, layout.AGENTS, "Boxes3D:class_ids")
@@ -208,7 +213,7 @@ def test_recorder_values_follow_the_frames(tmp_path):
     miss = [t for t in logs if t.startswith("miss:")]
     off = [t for t in logs if t.startswith("off-road:")]
     assert len(miss) == 1 and "inst0" in miss[0] and layout.pred_path("inst0") in miss[0]
-    assert len(off) == 1 and "mode(s) 2" in off[0]
+    assert len(off) == 1 and "1 of 3 modes" in off[0] and "sample 1" in off[0]
     assert any("behind the clock" in t for t in logs)  # sample 3 was late
     assert len(logs) == 3
 

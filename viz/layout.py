@@ -17,7 +17,7 @@ Tree (``<tok>`` is a target's instance token, escaped for an entity path):
     /world/targets/<tok>/attention/{distance,area}  Boxes3D: the neighbours tinted by that weight
     /targets/<tok>/raster                     Image: the raster the model saw (heading up)
     /targets/<tok>/attention/{distance,area}  BarChart: weight per neighbour slot (nearest first)
-    /targets/<tok>/attention/by_class/{distance,area}/<class>  Scalars: weight summed per class
+    /targets/<tok>/attention/by_class/{distance,area}  Scalars: weight summed per class (one series per class)
     /metrics/targets/<tok>/{minADE_5,minFDE_5}                 Scalars, per scored target
     /metrics/running/{MinADEK_5,MinFDEK_5,MissRateTopK_2_5,OffRoadRate}  Scalars
     /timing/<stage>_ms, /timing/lag_ms        Scalars: per-stage latency and clock lag (wall clock!)
@@ -102,8 +102,9 @@ def attention_bar_path(token: str, term: str) -> str:
     return f"{target_root(token)}/attention/{term}"
 
 
-def attention_class_path(token: str, term: str, class_name: str) -> str:
-    return f"{target_root(token)}/attention/by_class/{term}/{path_part(class_name)}"
+def attention_class_path(token: str, term: str) -> str:
+    """One entity per term: ``Scalars`` with one value per class group (``CLASS_GROUPS`` order)."""
+    return f"{target_root(token)}/attention/by_class/{term}"
 
 
 def target_metric_path(token: str, metric: str) -> str:

@@ -23,7 +23,7 @@ from cattraj.scene import MapLayers
 from viz import layout
 from viz.blueprint import default_blueprint
 from viz.records import SampleFrame, TargetFrame
-from viz.targets import clear_target, log_target
+from viz.targets import clear_target, log_target, log_target_static
 from viz.viewer import DEFAULT_BIND, DEFAULT_PORT, spawn_viewer
 from viz.world import log_static_scene, log_world_sample
 
@@ -79,6 +79,7 @@ class RerunRecorder:
         self._viewer: subprocess.Popen | None = None
         self._tmp: Path | None = None
         self._active: set[str] = set()
+        self._seen: set[str] = set()
 
     # -- lifecycle -------------------------------------------------------------------------------
     def open(self) -> None:
@@ -163,6 +164,10 @@ class RerunRecorder:
             clear_target(rec, gone)
         self._active = now
         for t in frame.targets:
+            if t.instance_token not in self._seen and (t.attention_distance is not None
+                                                       or t.attention_area is not None):
+                log_target_static(rec, t.instance_token)
+                self._seen.add(t.instance_token)
             log_target(rec, t)
             for text in target_warnings(t, frame.sample_index):
                 rec.log(layout.LOG, rr.TextLog(text, level=rr.TextLogLevel.WARN))
@@ -192,8 +197,9 @@ def target_warnings(t: TargetFrame, sample_index: int) -> list[str]:
         out.append(f"miss: {where}: every top-5 mode is >= 2 m off at some step "
                    f"(minADE_5 {t.metrics.get('minADE_5', float('nan')):.2f} m, "
                    f"minFDE_5 {t.metrics.get('minFDE_5', float('nan')):.2f} m)")
-    if t.off_road_modes:
-        modes = ", ".join(str(m) for m in t.off_road_modes)
-        out.append(f"off-road: {where}: mode(s) {modes} leave the drivable area "
-                   f"(off-road rate {t.metrics.get('offroad_rate', float('nan')):.2f})")
+    rate = t.metrics.get("offroad_rate", 0.0)
+    if rate > 0:
+        k = len(t.probabilities)
+        out.append(f"off-road: {where}: {int(round(rate * k))} of {k} modes leave the drivable area "
+                   f"(off-road rate {rate:.2f})")
     return out

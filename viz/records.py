@@ -58,7 +58,6 @@ class TargetFrame:
             predictor returns no attention.
         metrics: the target's per-sample metrics (``minADE_5``, ``minFDE_5``, ``miss_5``,
             ``offroad_rate``, ...) when it has a full future, else None.
-        off_road_modes: indices of the modes that leave the drivable area (empty when unscored).
     """
 
     instance_token: str
@@ -79,7 +78,6 @@ class TargetFrame:
     attention_distance: np.ndarray | None = None
     attention_area: np.ndarray | None = None
     metrics: dict[str, float] | None = None
-    off_road_modes: tuple[int, ...] = ()
 
     @property
     def scored(self) -> bool:

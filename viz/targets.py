@@ -22,6 +22,14 @@ def attention_by_class(weights: np.ndarray, class_ids: np.ndarray) -> np.ndarray
     return out
 
 
+def log_target_static(rec: rr.RecordingStream, token: str) -> None:
+    """Once per target: names and class colours of the per-class attention series."""
+    colors = [style.CLASS_COLORS[c] for c in CLASS_GROUPS]
+    for term in layout.ATTENTION_TERMS:
+        rec.log(layout.attention_class_path(token, term),
+                rr.SeriesLines(names=[f"{term}: {c}" for c in CLASS_GROUPS], colors=colors), static=True)
+
+
 def log_target(rec: rr.RecordingStream, t: TargetFrame) -> None:
     """Log every entity of one target for the current sample (the caller has set the time)."""
     tok = t.instance_token
@@ -56,9 +64,7 @@ def log_target(rec: rr.RecordingStream, t: TargetFrame) -> None:
                           labels=[f"{term} {x:.2f}" for x in w], show_labels=False))
         else:
             rec.log(layout.attention_boxes_path(tok, term), rr.Clear(recursive=False))
-        sums = attention_by_class(w, t.nbr_class_ids)
-        for cid, name in enumerate(CLASS_GROUPS):
-            rec.log(layout.attention_class_path(tok, term, name), rr.Scalars(float(sums[cid])))
+        rec.log(layout.attention_class_path(tok, term), rr.Scalars(attention_by_class(w, t.nbr_class_ids)))
     if t.metrics is not None:
         for name in layout.TARGET_METRICS:
             if name in t.metrics:

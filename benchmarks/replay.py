@@ -1,0 +1,184 @@
+"""Time ``cattraj replay`` at ``--rate 0`` against computing the same predictions without it.
+
+For each model, in one run, on the same log:
+
+* ``replay+rrd``: the replay engine (log streamed sample by sample, inputs from the log so far,
+  clock, scoring) writing a Rerun recording (the viewer sink) to a temporary ``.rrd``;
+* ``replay``: the same engine with no sink (no viewer);
+* ``reference``: the bare predictions: every target's sample built from the whole scene at once,
+  one batch per sample through the same predictor (what the replay computes, minus streaming,
+  scoring and logging). The replay's predictions are checked to equal these.
+
+Prints wall and CPU seconds, samples/s, targets/s, the real-time factor (recorded seconds per wall
+second, from wall and from CPU time) and each row's ratio to the reference. Models: the constant-velocity baseline,
+and the paper's model built from a config (``cattraj.models.registry.build_model``, random
+weights: speed only) at the config's raster size.
+
+Usage: ``.venv/bin/python benchmarks/replay.py [--log LOG.mcap] [--config configs/cat_small.yaml]
+[--config configs/cat.yaml] [--targets moving] [--end 19.5] [--threads 1]``
+(without ``--log`` a synthetic scene is generated and converted into a temporary folder).
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+from cattraj.batch import Batch, PredictionOutput  # noqa: E402
+from cattraj.logformat import read_scene  # noqa: E402
+from cattraj.metrics.submission import global_predictions  # noqa: E402
+from cattraj.predictors.base import load_predictor  # noqa: E402
+from cattraj.samples import SampleBuilder, SampleConfig  # noqa: E402
+from replay.batching import predictor_sample_config  # noqa: E402
+from replay.engine import ReplayEngine, ReplayOptions  # noqa: E402
+from replay.targeting import TargetPlan  # noqa: E402
+
+
+class ModelPredictor:
+    """A model built from a config, as a predictor (random weights; for timing only)."""
+
+    def __init__(self, config_path: Path, device: torch.device) -> None:
+        from cattraj.config import load_config
+        from cattraj.models.registry import build_model
+        from cattraj.raster import RasterSpec
+
+        cfg = load_config(config_path)
+        self.name = cfg.name
+        self.device = device
+        torch.manual_seed(0)
+        self.model = build_model(cfg).to(device).eval()
+        self.needs_raster = bool(cfg.model.map.enabled)
+        r = cfg.raster
+        self.sample_config = SampleConfig(
+            max_neighbours=cfg.data.max_neighbours, radius=cfg.data.neighbour_radius,
+            raster_spec=RasterSpec(size_px=r.size, meters_ahead=r.ahead, meters_behind=r.behind,
+                                   meters_left=r.left, meters_right=r.right))
+
+    def predict(self, batch: Batch) -> PredictionOutput:
+        return self.model(batch.to(self.device))
+
+
+@dataclass
+class Row:
+    model: str
+    mode: str
+    wall_s: float
+    cpu_s: float
+    samples: int
+    targets: int
+    log_s: float
+
+
+def reference(log: Path, predictor, mode: str, first: int, last: int) -> tuple[Row, dict]:
+    """Bare predictions: samples from the whole scene, one batch per sample, no streaming/scoring."""
+    c0, w0 = time.process_time(), time.perf_counter()
+    scene = read_scene(log)
+    plan = TargetPlan(scene, mode, None)
+    builder = SampleBuilder(predictor_sample_config(predictor))
+    preds, n_targets = {}, 0
+    with torch.inference_mode():
+        for s in range(first, last + 1):
+            anns = plan.targets(scene, s)
+            if not anns:
+                continue
+            samples = [builder.build(scene, a) for a in anns]
+            batch = SampleBuilder.collate(samples)
+            traj, _ = global_predictions(predictor.predict(batch), batch)
+            for smp, t in zip(samples, traj):
+                preds[(smp.instance_token, smp.sample_token)] = t
+            n_targets += len(anns)
+    wall, cpu = time.perf_counter() - w0, time.process_time() - c0
+    ts = scene.timestamps_us[first:last + 1]
+    log_s = float((ts[-1] - ts[0]) / 1e6 + np.median(np.diff(ts)) / 1e6)
+    return Row(getattr(predictor, "name", "?"), "reference", wall, cpu, last - first + 1, n_targets, log_s), preds
+
+
+def run_replay(log: Path, predictor, mode: str, end: float | None, rrd: Path | None) -> tuple[Row, dict, object]:
+    sinks = []
+    if rrd is not None:
+        from replay.sinks.rerun_sink import RerunSink
+        from viz.recorder import RerunOptions
+
+        sinks.append(RerunSink(RerunOptions(save=rrd)))
+    opts = ReplayOptions(rate=0.0, target_mode=mode, end_s=end, model_name=getattr(predictor, "name", None))
+    c0, w0 = time.process_time(), time.perf_counter()
+    res = ReplayEngine(log, predictor, torch.device("cpu"), sinks, opts, keep_frames=True, warn=None).run()
+    wall, cpu = time.perf_counter() - w0, time.process_time() - c0
+    s = res.summary
+    preds = {(t.instance_token, t.sample_token): t.trajectories for f in res.frames for t in f.targets}
+    row = Row(getattr(predictor, "name", "?"), "replay+rrd" if rrd else "replay", wall, cpu, s.samples,
+              s.targets, s.log_s)
+    return row, preds, res
+
+
+def synthetic_log(tmp: Path) -> Path:
+    from converters.convert import run_convert
+    from converters.synth import generate_dataset
+
+    root = tmp / "nuscenes"
+    generate_dataset(root, scenes=1, seed=7, version="v1.0-mini")
+    out = tmp / "logs"
+    run_convert(dataroot=root, version="v1.0-mini", out=out, split=None, scenes=[], jobs=1, overwrite=False,
+                progress=False)
+    return sorted(out.glob("*.mcap"))[0]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--log", type=Path, help="a cattraj .mcap log (default: a synthetic scene)")
+    ap.add_argument("--config", type=Path, action="append", default=None,
+                    help="model config(s) to time besides cv (default: configs/cat_small.yaml)")
+    ap.add_argument("--targets", default="moving", choices=("moving", "all", "split"))
+    ap.add_argument("--end", type=float, default=None, help="replay only the first END seconds")
+    ap.add_argument("--threads", type=int, default=1, help="torch CPU threads")
+    args = ap.parse_args()
+    torch.set_num_threads(args.threads)
+    root = Path(__file__).resolve().parents[1]
+    configs = args.config if args.config is not None else [root / "configs" / "cat_small.yaml"]
+    with tempfile.TemporaryDirectory() as tmpdir:
+        tmp = Path(tmpdir)
+        log = args.log or synthetic_log(tmp)
+        predictors = [load_predictor("cv")] + [ModelPredictor(c, torch.device("cpu")) for c in configs]
+        rows: list[Row] = []
+        checks: list[str] = []
+        for pred in predictors:
+            _, _, res0 = run_replay(log, pred, args.targets, args.end, None)  # warm-up (imports, caches)
+            first = res0.frames[0].sample_index
+            last = res0.frames[-1].sample_index
+            ref, ref_preds = reference(log, pred, args.targets, first, last)
+            bare, bare_preds, _ = run_replay(log, pred, args.targets, args.end, None)
+            rrd_path = tmp / f"{pred.name}.rrd"
+            viz_row, viz_preds, _ = run_replay(log, pred, args.targets, args.end, rrd_path)
+            same = (set(ref_preds) == set(bare_preds) == set(viz_preds) and
+                    all(np.allclose(ref_preds[k], bare_preds[k], rtol=0, atol=1e-6) and
+                        np.array_equal(bare_preds[k], viz_preds[k]) for k in ref_preds))
+            checks.append(f"{pred.name}: replay predictions {'==' if same else '!='} reference "
+                          f"({len(ref_preds)} targets); .rrd {rrd_path.stat().st_size / 1e6:.2f} MB")
+            rows += [viz_row, bare, ref]
+    print(f"log {log.name}: --rate 0, --targets {args.targets}, CPU, torch threads {args.threads}")
+    print("wall: elapsed time (shared machines inflate it); cpu: process CPU time, all threads")
+    head = (f"{'model':<11}{'run':<12}{'wall s':>8}{'cpu s':>8}{'samples/s':>10}{'targets/s':>10}"
+            f"{'RTF':>8}{'RTF cpu':>9}{'x ref':>7}{'x ref cpu':>10}")
+    print(head)
+    print("-" * len(head))
+    refs = {r.model: r for r in rows if r.mode == "reference"}
+    for r in rows:
+        ref = refs[r.model]
+        print(f"{r.model:<11}{r.mode:<12}{r.wall_s:>8.2f}{r.cpu_s:>8.2f}{r.samples / r.wall_s:>10.1f}"
+              f"{r.targets / r.wall_s:>10.1f}{r.log_s / r.wall_s:>8.2f}{r.log_s / r.cpu_s:>9.2f}"
+              f"{r.wall_s / ref.wall_s:>7.2f}{r.cpu_s / ref.cpu_s:>10.2f}")
+    for c in checks:
+        print(c)
+
+
+if __name__ == "__main__":
+    main()
