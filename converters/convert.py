@@ -190,7 +190,8 @@ def run_convert(dataroot: Path, version: str, out: Path, split: str | None, scen
         out: output folder (created when needed).
         split: only the scenes of this prediction-task split (see :mod:`converters.splits`) that
             exist in the dataset. scenes: only these scene names. Neither: every scene.
-        jobs: worker processes (1: in this process).
+        jobs: worker processes (1: in this process). Workers are *spawned*, so a script calling
+            this with ``jobs > 1`` needs the usual ``if __name__ == "__main__":`` guard.
         overwrite: rewrite existing logs (otherwise they are kept and counted as skipped).
         progress: show a progress bar when stderr is a terminal.
 
@@ -252,7 +253,8 @@ def _run_all(payloads: list[ScenePayload], tmp_dir: Path, finals: dict[str, Path
                     yield fut.result()
                     bar.advance()
         except BrokenProcessPool:
-            raise CattrajError("a conversion worker died (killed, or out of memory?); "
+            raise CattrajError("a conversion worker died (killed, out of memory, or a calling script "
+                               "without the `if __name__ == '__main__':` guard that jobs > 1 needs); "
                                "finished logs were kept, rerun to convert the rest") from None
         finally:
             for fut in pending:

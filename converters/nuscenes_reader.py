@@ -18,6 +18,9 @@ from __future__ import annotations
 
 import json
 import math
+import re
+import sys
+from array import array
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -32,7 +35,8 @@ ALL_TABLES: tuple[str, ...] = (
     "category", "attribute", "visibility", "instance", "sensor", "calibrated_sensor", "ego_pose",
     "log", "scene", "sample", "sample_data", "sample_annotation", "map",
 )
-#: The tables a conversion reads (all but none: ``map`` is read to check its log references).
+#: The tables a conversion reads: all 13 (``map`` only to check its log references; of
+#: ``sample_data`` and ``ego_pose`` only the LIDAR_TOP key frames of the selected scenes are kept).
 READ_TABLES: tuple[str, ...] = ALL_TABLES
 #: The four map locations of nuScenes (``log.location`` must be one of them).
 LOCATIONS: tuple[str, ...] = (
@@ -42,6 +46,7 @@ LIDAR_CHANNEL = "LIDAR_TOP"
 PREDICTION_SCENES = Path("maps") / "prediction" / "prediction_scenes.json"
 
 _CHUNK_CHARS = 1 << 20
+_WS = re.compile(r"[ \t\r\n]*").match
 _MAX_RECORD_CHARS = 64 << 20  # a record larger than this is taken to be malformed JSON
 
 
@@ -109,11 +114,10 @@ def iter_json_array(path: Path) -> Iterator[dict[str, Any]]:
             return 0
 
         def skip_ws(idx: int) -> int:
+            """Index of the next non-blank char (refilling as needed); len(buf) only at EOF."""
             while True:
-                n = len(buf)
-                while idx < n and buf[idx] in " \t\r\n":
-                    idx += 1
-                if idx < n or eof:
+                idx = _WS(buf, idx).end()
+                if idx < len(buf) or eof:
                     return idx
                 idx = refill(idx)
 
@@ -124,36 +128,41 @@ def iter_json_array(path: Path) -> Iterator[dict[str, Any]]:
         if idx >= len(buf) or buf[idx] != "[":
             raise fail(idx, "expected a JSON array of records ('[')")
         idx = skip_ws(idx + 1)
-        first = True
+        if idx < len(buf) and buf[idx] == "]":
+            idx = skip_ws(idx + 1)
+            if idx < len(buf):
+                raise fail(idx, "extra data after the array")
+            return
         count = 0
+        scan = decoder.scan_once  # raw_decode minus one Python frame per record
         while True:
+            while True:
+                try:
+                    obj, end = scan(buf, idx)
+                    break
+                except (json.JSONDecodeError, StopIteration) as err:
+                    pos = err.pos if isinstance(err, json.JSONDecodeError) else err.value
+                    if eof or len(buf) - idx > _MAX_RECORD_CHARS:
+                        msg = err.msg if isinstance(err, json.JSONDecodeError) else "Expecting value"
+                        raise fail(pos, msg) from None
+                    idx = refill(idx)
+            if type(obj) is not dict:
+                raise fail(idx, f"record {count} is a {type(obj).__name__}, not an object")
+            yield obj
+            count += 1
+            idx = skip_ws(end)
             if idx >= len(buf):
                 raise fail(idx, "unexpected end of file inside the array")
-            if buf[idx] == "]":
+            c = buf[idx]
+            if c == ",":
+                idx = skip_ws(idx + 1)
+            elif c == "]":
                 idx = skip_ws(idx + 1)
                 if idx < len(buf):
                     raise fail(idx, "extra data after the array")
                 return
-            if not first:
-                if buf[idx] != ",":
-                    raise fail(idx, "expected ',' or ']' between records")
-                idx = skip_ws(idx + 1)
-            first = False
-            while True:
-                try:
-                    obj, end = decoder.raw_decode(buf, idx)
-                    break
-                except json.JSONDecodeError as err:
-                    if eof or len(buf) - idx > _MAX_RECORD_CHARS:
-                        raise fail(err.pos, err.msg) from None
-                    idx = refill(idx)
-            if not isinstance(obj, dict):
-                raise fail(idx, f"record {count} is a {type(obj).__name__}, not an object")
-            yield obj
-            count += 1
-            if end >= len(buf) and not eof:
-                end = refill(end)
-            idx = skip_ws(end)
+            else:
+                raise fail(idx, "expected ',' or ']' between records")
 
 
 def load_json(path: Path) -> Any:
@@ -307,13 +316,26 @@ def _short_list(names: list[str], limit: int = 20) -> str:
 
 
 class _SceneBuf:
-    """Per-scene accumulation while the big tables stream by."""
+    """Per-scene accumulation while the big tables stream by: compact columns, interned tokens.
 
-    __slots__ = ("samples", "anns")
+    About 250 bytes per annotation (a tuple of dicts would take ~1 kB): ``tok``/``prev``/``nxt``
+    share interned strings, the 10 numbers (translation, size, rotation) are packed doubles.
+    """
+
+    __slots__ = ("samples", "tok", "samp", "inst", "num", "prev", "nxt", "vis", "attrs", "nl", "nr")
 
     def __init__(self) -> None:
-        self.samples: list[tuple[int, int, str]] = []  # (timestamp, table index, token)
-        self.anns: list[tuple] = []
+        self.samples: list[tuple[int, int, str]] = []  # (timestamp, table index, token), table order
+        self.tok: list[str] = []
+        self.samp = array("i")  # index into self.samples
+        self.inst = array("i")  # index into the instance table
+        self.num = array("d")  # 10 per annotation: translation (3), size (3), rotation (4)
+        self.prev: list[str] = []
+        self.nxt: list[str] = []
+        self.vis: list[str] = []
+        self.attrs: list[tuple[str, ...]] = []
+        self.nl = array("i")
+        self.nr = array("i")
 
 
 def read_scenes(dataroot: Path, version: str, scene_names: list[str] | None = None) -> list[ScenePayload]:
@@ -336,6 +358,7 @@ def read_scenes(dataroot: Path, version: str, scene_names: list[str] | None = No
     # Small tables first: whole, but reduced to the fields we use.
     categories = _by_token(table("category"), "category", lambda r, i: _str_field(r, "category", "name", i))
     attributes = _by_token(table("attribute"), "attribute", lambda r, i: _str_field(r, "attribute", "name", i))
+    # Scene.ann_visibility holds the visibility *token* ("1".."4" in nuScenes, the level's rank).
     visibilities = _by_token(table("visibility"), "visibility", lambda r, i: r.get("level", ""))
     sensors = _by_token(table("sensor"), "sensor", lambda r, i: _str_field(r, "sensor", "channel", i))
     lidar_cs: set[str] = set()
@@ -379,8 +402,8 @@ def read_scenes(dataroot: Path, version: str, scene_names: list[str] | None = No
         scene_tok_to_idx[tok] = i
     bufs = {i: _SceneBuf() for i in wanted}
 
-    # sample: keep token -> scene for every sample (to check references), details for the wanted.
-    sample_scene: dict[str, int] = {}
+    # sample: token -> (scene, position in the scene's buffer) for every sample, to check references.
+    sample_scene: dict[str, tuple[int, int]] = {}
     for i, rec in enumerate(iter_json_array(table("sample"))):
         tok = _str_field(rec, "sample", "token", i)
         scene_tok = _str_field(rec, "sample", "scene_token", i)
@@ -388,31 +411,34 @@ def read_scenes(dataroot: Path, version: str, scene_names: list[str] | None = No
         if si is None:
             raise _dangling("sample", rec, "scene_token", scene_tok, "scene")
         ts = _int_field(rec, "sample", "timestamp", i)
-        sample_scene[tok] = si
-        if si in bufs:
-            bufs[si].samples.append((ts, i, tok))
+        buf = bufs.get(si)
+        sample_scene[tok] = (si, len(buf.samples) if buf is not None else -1)
+        if buf is not None:
+            buf.samples.append((ts, i, tok))
 
     # sample_data: only LIDAR_TOP key frames of wanted samples are kept (sample -> ego_pose token).
+    T = "sample_data"
     sample_ego: dict[str, str] = {}
-    for i, rec in enumerate(iter_json_array(table("sample_data"))):
-        cs = _str_field(rec, "sample_data", "calibrated_sensor_token", i)
+    for i, rec in enumerate(iter_json_array(table(T))):
+        cs, samp = rec.get("calibrated_sensor_token"), rec.get("sample_token")
+        if type(cs) is not str or type(samp) is not str:
+            cs, samp = _str_field(rec, T, "calibrated_sensor_token", i), _str_field(rec, T, "sample_token", i)
         if cs not in calibrated:
-            raise _dangling("sample_data", rec, "calibrated_sensor_token", cs, "calibrated_sensor")
-        samp = _str_field(rec, "sample_data", "sample_token", i)
-        si = sample_scene.get(samp)
-        if si is None:
-            raise _dangling("sample_data", rec, "sample_token", samp, "sample")
-        if cs in lidar_cs and rec.get("is_key_frame") is True and si in bufs:
+            raise _dangling(T, rec, "calibrated_sensor_token", cs, "calibrated_sensor")
+        ss = sample_scene.get(samp)
+        if ss is None:
+            raise _dangling(T, rec, "sample_token", samp, "sample")
+        if cs in lidar_cs and rec.get("is_key_frame") is True and ss[0] in bufs:
             if samp in sample_ego:
-                raise CattrajError(f"sample_data.json: sample {samp} has two {LIDAR_CHANNEL} key frames "
+                raise CattrajError(f"{T}.json: sample {samp} has two {LIDAR_CHANNEL} key frames "
                                    f"({rec.get('token')} and an earlier one)")
-            sample_ego[samp] = _str_field(rec, "sample_data", "ego_pose_token", i)
+            sample_ego[samp] = _str_field(rec, T, "ego_pose_token", i)
 
     ego_needed = {tok: samp for samp, tok in sample_ego.items()}
     ego_poses: dict[str, tuple[tuple[float, ...], tuple[float, ...]]] = {}
     for i, rec in enumerate(iter_json_array(table("ego_pose"))):
         tok = rec.get("token")
-        if tok in ego_needed:
+        if type(tok) is str and tok in ego_needed:
             ego_poses[tok] = (_vec(rec, "ego_pose", "translation", 3, i),
                               _vec(rec, "ego_pose", "rotation", 4, i))
     for tok, samp in ego_needed.items():
@@ -420,7 +446,7 @@ def read_scenes(dataroot: Path, version: str, scene_names: list[str] | None = No
             raise CattrajError(f"sample_data.json: the {LIDAR_CHANNEL} key frame of sample {samp} has "
                                f"field 'ego_pose_token' {tok!r}, which is not in ego_pose.json")
 
-    # instance: token -> (table index, category name).
+    # instance: token -> (table index, category name); dict order is table order.
     def inst_category(r: dict, i: int) -> tuple[int, str]:
         cat = _str_field(r, "instance", "category_token", i)
         if cat not in categories:
@@ -429,45 +455,67 @@ def read_scenes(dataroot: Path, version: str, scene_names: list[str] | None = No
 
     instances = _by_token(table("instance"), "instance", inst_category)
 
-    # sample_annotation: validated for every record, kept for the wanted scenes.
+    # sample_annotation: every record validated, the wanted scenes' kept (in compact columns).
     T = "sample_annotation"
+    attr_names: dict[tuple, tuple[str, ...]] = {(): ()}
+    intern = sys.intern
     for i, rec in enumerate(iter_json_array(table(T))):
-        tok = _str_field(rec, T, "token", i)
-        samp = _str_field(rec, T, "sample_token", i)
-        si = sample_scene.get(samp)
-        if si is None:
+        g = rec.get
+        tok, samp, inst = g("token"), g("sample_token"), g("instance_token")
+        if type(tok) is not str or type(samp) is not str or type(inst) is not str:
+            tok, samp, inst = (_str_field(rec, T, f, i) for f in ("token", "sample_token", "instance_token"))
+        ss = sample_scene.get(samp)
+        if ss is None:
             raise _dangling(T, rec, "sample_token", samp, "sample")
-        inst = _str_field(rec, T, "instance_token", i)
-        if inst not in instances:
+        ii = instances.get(inst)
+        if ii is None:
             raise _dangling(T, rec, "instance_token", inst, "instance")
-        vis = rec.get("visibility_token", "") or ""
-        if vis and vis not in visibilities:
+        vis = g("visibility_token") or ""
+        if vis and (type(vis) is not str or vis not in visibilities):
             raise _dangling(T, rec, "visibility_token", vis, "visibility")
-        attr_toks = rec.get("attribute_tokens", [])
-        if not isinstance(attr_toks, list):
+        attr_toks = g("attribute_tokens", [])
+        if type(attr_toks) is not list:
             raise CattrajError(f"{T}.json: record {tok} field 'attribute_tokens' must be a list")
-        for a in attr_toks:
-            if a not in attributes:
-                raise _dangling(T, rec, "attribute_tokens", a, "attribute")
+        key = tuple(attr_toks)
+        attrs = attr_names.get(key)
+        if attrs is None:
+            for a in attr_toks:
+                if type(a) is not str or a not in attributes:
+                    raise _dangling(T, rec, "attribute_tokens", a, "attribute")
+            attrs = attr_names[key] = tuple(attributes[a] for a in attr_toks)
         trans = _vec(rec, T, "translation", 3, i)
         size = _vec(rec, T, "size", 3, i)
         rot = _vec(rec, T, "rotation", 4, i)
-        prev = rec.get("prev", "") or ""
-        nxt = rec.get("next", "") or ""
-        if si in bufs:
-            bufs[si].anns.append((tok, samp, inst, trans, size, rot, prev, nxt, vis,
-                                  tuple(attributes[a] for a in attr_toks),
-                                  _int_field(rec, T, "num_lidar_pts", i, default=0),
-                                  _int_field(rec, T, "num_radar_pts", i, default=0)))
+        prev, nxt = g("prev") or "", g("next") or ""
+        if type(prev) is not str or type(nxt) is not str:
+            prev, nxt = _str_field(rec, T, "prev", i), _str_field(rec, T, "next", i)
+        nl, nr = g("num_lidar_pts", 0), g("num_radar_pts", 0)
+        if type(nl) is not int or type(nr) is not int:
+            nl, nr = _int_field(rec, T, "num_lidar_pts", i), _int_field(rec, T, "num_radar_pts", i)
+        buf = bufs.get(ss[0])
+        if buf is not None:
+            buf.tok.append(intern(tok))
+            buf.samp.append(ss[1])
+            buf.inst.append(ii[0])
+            buf.num.extend(trans)
+            buf.num.extend(size)
+            buf.num.extend(rot)
+            buf.prev.append(intern(prev))
+            buf.nxt.append(intern(nxt))
+            buf.vis.append(vis)
+            buf.attrs.append(attrs)
+            buf.nl.append(nl)
+            buf.nr.append(nr)
 
     pred = _read_prediction_scenes(dataroot)
-
+    inst_tokens = list(instances)
+    inst_cats = [cat for _, cat in instances.values()]
     payloads = []
     for si in wanted:
         rec = scene_recs[si]
-        log_tok = rec["log_token"]
-        payloads.append(_build_payload(dataroot, version, rec, logs[log_tok], bufs[si], sample_ego,
-                                       ego_poses, instances, pred.get(all_names[si], [])))
+        payloads.append(_build_payload(dataroot, version, rec, logs[rec["log_token"]], bufs.pop(si),
+                                       sample_ego, ego_poses, inst_tokens, inst_cats,
+                                       pred.get(all_names[si], [])))
     return payloads
 
 
@@ -485,14 +533,16 @@ def _read_prediction_scenes(dataroot: Path) -> dict[str, list[str]]:
 
 
 def _build_payload(dataroot: Path, version: str, scene_rec: dict, location: str, buf: _SceneBuf,
-                   sample_ego: dict[str, str], ego_poses: dict, instances: dict[str, tuple[int, str]],
-                   pred_tokens: list[str]) -> ScenePayload:
+                   sample_ego: dict[str, str], ego_poses: dict, inst_tokens: list[str],
+                   inst_cats: list[str], pred_tokens: list[str]) -> ScenePayload:
     name = scene_rec["name"]
-    samples = sorted(buf.samples)  # time order; ties keep table order
-    sample_tokens = tuple(t for _, _, t in samples)
+    order = sorted(range(len(buf.samples)), key=lambda k: buf.samples[k][:2])  # time, then table order
+    rank = np.empty(len(order), dtype=np.int64)
+    rank[order] = np.arange(len(order))
+    sample_tokens = tuple(buf.samples[k][2] for k in order)
     sample_index = {t: k for k, t in enumerate(sample_tokens)}
-    ego_t = np.zeros((len(samples), 3))
-    ego_r = np.zeros((len(samples), 4))
+    ego_t = np.zeros((len(order), 3))
+    ego_r = np.zeros((len(order), 4))
     for k, tok in enumerate(sample_tokens):
         ego_tok = sample_ego.get(tok)
         if ego_tok is None:
@@ -500,28 +550,36 @@ def _build_payload(dataroot: Path, version: str, scene_rec: dict, location: str,
                                f"{LIDAR_CHANNEL} key frame (needed for the ego pose)")
         ego_t[k], ego_r[k] = ego_poses[ego_tok]
 
-    anns = sorted(buf.anns, key=lambda a: sample_index[a[1]])  # stable: table order within a sample
-    inst_set = {a[2] for a in anns}
-    inst_tokens = tuple(sorted(inst_set, key=lambda t: instances[t][0]))
-    inst_index = {t: k for k, t in enumerate(inst_tokens)}
-    ann_index = {a[0]: k for k, a in enumerate(anns)}
-    if len(ann_index) != len(anns):
+    n = len(buf.tok)
+    ann_sample = rank[np.array(buf.samp, dtype=np.int64)] if n else np.zeros(0, dtype=np.int64)
+    perm = np.argsort(ann_sample, kind="stable")  # by sample; table order within a sample
+    tokens = tuple(buf.tok[j] for j in perm)
+    ann_index = {t: k for k, t in enumerate(tokens)}
+    if len(ann_index) != n:
         raise CattrajError(f"sample_annotation.json: a token of scene {name} appears twice")
+    inst_tab = np.array(buf.inst, dtype=np.int64)[perm]
+    uniq = np.unique(inst_tab)  # instance-table order
+    num = np.array(buf.num, dtype=np.float64).reshape(n, 10)[perm]
 
-    def link(a: tuple, field: str, tok: str) -> int:
-        if not tok:
-            return -1
-        k = ann_index.get(tok)
-        if k is None:
-            raise CattrajError(f"sample_annotation.json: record {a[0]} field '{field}' refers to token "
-                               f"{tok!r}, which is not an annotation of scene {name}")
-        return k
+    def links(column: list[str], field: str) -> np.ndarray:
+        out = np.empty(n, dtype=np.int32)
+        for k, j in enumerate(perm):
+            tok = column[j]
+            if not tok:
+                out[k] = -1
+                continue
+            idx = ann_index.get(tok)
+            if idx is None:
+                raise CattrajError(f"sample_annotation.json: record {buf.tok[j]} field '{field}' refers to "
+                                   f"token {tok!r}, which is not an annotation of scene {name}")
+            out[k] = idx
+        return out
 
-    n = len(anns)
+    inst_local = {inst_tokens[t]: k for k, t in enumerate(uniq)}
     pred = []
     for tok in pred_tokens:
         parts = tok.split("_")
-        if len(parts) != 2 or parts[0] not in inst_index or parts[1] not in sample_index:
+        if len(parts) != 2 or parts[0] not in inst_local or parts[1] not in sample_index:
             raise CattrajError(f"{dataroot / PREDICTION_SCENES}: token {tok!r} of scene {name} does not "
                                f"name an instance and a sample of that scene")
         pred.append(tok)
@@ -529,21 +587,21 @@ def _build_payload(dataroot: Path, version: str, scene_rec: dict, location: str,
         dataroot=str(dataroot), version=version, name=name, token=scene_rec["token"],
         description=str(scene_rec.get("description", "")), location=location,
         sample_tokens=sample_tokens,
-        timestamps_us=np.array([s[0] for s in samples], dtype=np.int64),
+        timestamps_us=np.array([buf.samples[k][0] for k in order], dtype=np.int64),
         ego_translation=ego_t, ego_rotation=ego_r,
-        instance_tokens=inst_tokens,
-        instance_categories=tuple(instances[t][1] for t in inst_tokens),
-        ann_tokens=tuple(a[0] for a in anns),
-        ann_sample=np.array([sample_index[a[1]] for a in anns], dtype=np.int32),
-        ann_instance=np.array([inst_index[a[2]] for a in anns], dtype=np.int32),
-        ann_translation=np.array([a[3] for a in anns], dtype=np.float64).reshape(n, 3),
-        ann_size=np.array([a[4] for a in anns], dtype=np.float64).reshape(n, 3),
-        ann_rotation=np.array([a[5] for a in anns], dtype=np.float64).reshape(n, 4),
-        ann_prev=np.array([link(a, "prev", a[6]) for a in anns], dtype=np.int32),
-        ann_next=np.array([link(a, "next", a[7]) for a in anns], dtype=np.int32),
-        ann_visibility=tuple(a[8] for a in anns),
-        ann_attributes=tuple(a[9] for a in anns),
-        ann_num_lidar_pts=np.array([a[10] for a in anns], dtype=np.int32),
-        ann_num_radar_pts=np.array([a[11] for a in anns], dtype=np.int32),
+        instance_tokens=tuple(inst_tokens[t] for t in uniq),
+        instance_categories=tuple(inst_cats[t] for t in uniq),
+        ann_tokens=tokens,
+        ann_sample=ann_sample[perm].astype(np.int32),
+        ann_instance=np.searchsorted(uniq, inst_tab).astype(np.int32),
+        ann_translation=np.ascontiguousarray(num[:, 0:3]),
+        ann_size=np.ascontiguousarray(num[:, 3:6]),
+        ann_rotation=np.ascontiguousarray(num[:, 6:10]),
+        ann_prev=links(buf.prev, "prev"),
+        ann_next=links(buf.nxt, "next"),
+        ann_visibility=tuple(buf.vis[j] for j in perm),
+        ann_attributes=tuple(buf.attrs[j] for j in perm),
+        ann_num_lidar_pts=np.array(buf.nl, dtype=np.int32)[perm],
+        ann_num_radar_pts=np.array(buf.nr, dtype=np.int32)[perm],
         prediction_tokens=tuple(pred),
     )
