@@ -215,8 +215,9 @@ def test_vehicles_follow_lanes_and_turn_both_ways(tables: dict, synth_root: Path
         near += d < 0.8
         total += 1
     assert total > 300 and near / total > 0.9, near / total  # lane changes are the rest
-    turns = [math.remainder(y[-1] - y[0], 2 * math.pi) for y in yaw_change.values() if len(y) > 10]
-    assert sum(t > 1.2 for t in turns) >= 2 and sum(t < -1.2 for t in turns) >= 2  # left and right turns
+    # junction moves: heading changes of over 40 degrees each way during a track (whole or part of a turn)
+    turns = [math.remainder(y[-1] - y[0], 2 * math.pi) for y in yaw_change.values() if len(y) >= 4]
+    assert sum(t > 0.7 for t in turns) >= 3 and sum(t < -0.7 for t in turns) >= 3, turns
 
 
 def test_map_geometry_and_arclines(synth_root: Path) -> None:

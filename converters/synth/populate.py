@@ -34,8 +34,8 @@ def populate(w: "_World", rng: np.random.Generator, center: int) -> tuple["_Veh"
     for cat in cats:
         for _ in range(20):
             u = rng.random()
-            near = u < 0.5  # most start on an approach to the scene's junction, some inside it
-            pool = [lanes[i] for i in incoming] if near else conns if u < 0.75 else inside_lanes
+            near = u < 0.55  # most start on an approach to the scene's junction, some inside it
+            pool = [lanes[i] for i in incoming] if near else conns if u < 0.8 else inside_lanes
             ln = pool[int(rng.integers(len(pool)))]
             if cat == "vehicle.bicycle" and ln.siblings:
                 ln = lanes[ln.siblings[-1]]

@@ -167,7 +167,9 @@ def build_network(location: str, rng: np.random.Generator, tokens: TokenGen) -> 
     """Draw a junction grid for ``location`` and build its lanes, controls and map records."""
     left_hand = location.startswith("singapore")
     side = 1.0 if left_hand else -1.0  # lanes lie on this side of the travel direction
-    nx, ny = int(rng.integers(3, 5)), int(rng.integers(3, 5))
+    # 3x3, 3x4 or 4x3 junctions: enough variety, and a map small enough for the devkit's
+    # rasterizer, which visits every record of a layer per call.
+    nx, ny = ((3, 3), (3, 4), (4, 3))[int(rng.integers(3))]
     xs = np.concatenate([[0.0], np.cumsum(rng.uniform(115.0, 155.0, nx - 1))])
     ys = np.concatenate([[0.0], np.cumsum(rng.uniform(115.0, 155.0, ny - 1))])
     xs -= xs.mean()

@@ -30,7 +30,7 @@ from converters.synth.roadnet import CROSS_WIDTH, Lane, Network
 
 DT = 0.25  # simulation step (s)
 SAMPLE_DT = 0.5  # annotation period (s)
-WARMUP = 4.0  # simulated seconds before the first sample
+WARMUP = 2.0  # simulated seconds before the first sample
 REGION_HALF = 100.0  # half-size of the square region round the scene's junction (m)
 LOOKAHEAD = 80.0
 MAX_AGENTS = 60
@@ -170,7 +170,7 @@ class _World:
             opts = list(ln.succ) or opts
         if not opts:
             return -1
-        weight = {"straight": 0.34, "left": 0.33, "right": 0.33}
+        weight = {"straight": 0.3, "left": 0.35, "right": 0.35}
         by_move: dict[str, list[int]] = {}
         for c in opts:
             by_move.setdefault(self.lanes[c].maneuver, []).append(c)
