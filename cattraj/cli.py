@@ -151,6 +151,42 @@ def replay_cmd(
                port=port, jsonl=jsonl, metrics_out=metrics_out, batch_size=batch_size, run_name=run_name)
 
 
+@app.command("train")
+def train_cmd(
+    config: Optional[Path] = typer.Option(None, "--config", help="Experiment config YAML (configs/NAME.yaml); "
+                                          "with --resume it defaults to the checkpoint's."),
+    data: Path = typer.Option(..., "--data", help="Folder of cattraj .mcap logs (one per scene)."),
+    train_split: str = typer.Option(..., "--train-split", help="Split to train on, e.g. mini_train or train."),
+    val_split: Optional[str] = typer.Option(None, "--val-split", help="Split to validate on after every epoch "
+                                            "(picks best.pt by MinADEK_5), e.g. mini_val or train_val."),
+    out: Path = typer.Option(..., "--out", help="Run folder: last.pt, best.pt, metrics.csv, tensorboard/."),
+    epochs: Optional[int] = typer.Option(None, "--epochs", help="Epochs (default: the config's train.epochs)."),
+    device: str = typer.Option("auto", "--device", help="auto (cuda if available), cpu or cuda."),
+    resume: bool = typer.Option(False, "--resume", help="Continue the run from OUT/last.pt."),
+    batch_size: Optional[int] = typer.Option(None, "--batch-size",
+                                             help="Targets per step and process (default: the config's)."),
+    workers: Optional[int] = typer.Option(None, "--workers", help="DataLoader workers (default: the config's)."),
+    seed: Optional[int] = typer.Option(None, "--seed", help="Seed (default: the config's train.seed)."),
+    max_steps: Optional[int] = typer.Option(None, "--max-steps", help="Stop after this many optimiser steps."),
+    train_limit: Optional[int] = typer.Option(None, "--train-limit", help="Only the first N training targets."),
+    val_limit: Optional[int] = typer.Option(None, "--val-limit", help="Only the first N validation targets."),
+    raster_cache: Optional[Path] = typer.Option(None, "--raster-cache",
+                                                help="Raster cache folder (default: OUT/raster_cache)."),
+    no_raster_cache: bool = typer.Option(False, "--no-raster-cache", help="Render every raster every time."),
+    amp: bool = typer.Option(True, "--amp/--no-amp", help="bf16 autocast on CUDA."),
+    progress: Optional[bool] = typer.Option(None, "--progress/--no-progress",
+                                            help="Progress bars (default: when stderr is a terminal)."),
+) -> None:
+    """Train a model (the paper's recipe by default); multi-GPU with torchrun --nproc_per_node N."""
+    from cattraj.training.trainer import run_train
+
+    cache: object = None if no_raster_cache else (raster_cache if raster_cache is not None else "run")
+    run_train(config=config, data=data, train_split=train_split, val_split=val_split, out=out, epochs=epochs,
+              device=device, resume=resume, batch_size=batch_size, workers=workers, seed=seed,
+              max_steps=max_steps, train_limit=train_limit, val_limit=val_limit, raster_cache=cache, amp=amp,
+              progress=progress)
+
+
 @app.command("models")
 def models_cmd() -> None:
     """List the registered models (names for ``model.arch`` in a config)."""

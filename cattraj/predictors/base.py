@@ -67,14 +67,18 @@ def predictor_names() -> tuple[str, ...]:
 def load_predictor(spec: str, device: torch.device | str = "cpu") -> Predictor:
     """A predictor from a CLI spec: a registered name (``cv``, ``oracle``) or a ``.pt`` checkpoint path.
 
+    A ``.pt`` path loads a ``cattraj train`` checkpoint as a
+    :class:`cattraj.predictors.checkpoint.CheckpointPredictor` (data only, never code).
+
     Raises:
-        CattrajError for an unknown name, or (for now) any checkpoint path: neural checkpoint loading
-        is filled in by the model code.
+        CattrajError for an unknown name, or a checkpoint that is missing or refused.
     """
     _ensure_builtins()
     dev = torch.device(device)
     if spec in _REGISTRY:
         return _REGISTRY[spec](dev)
     if spec.endswith(".pt"):
-        raise CattrajError(f"cannot load predictor {spec}: checkpoint loading not implemented yet")
+        from cattraj.predictors.checkpoint import CheckpointPredictor  # lazily: torch model code
+
+        return CheckpointPredictor.from_file(spec, dev)
     raise CattrajError(f"unknown predictor {spec!r}: expected one of {', '.join(_REGISTRY)} or a .pt checkpoint")
