@@ -30,22 +30,11 @@ def predictor_uses_future(predictor: object) -> bool:
 
 
 def predictor_sample_config(predictor: object) -> SampleConfig:
-    """The :class:`SampleConfig` a predictor's samples are built with -- the rule ``cattraj eval``
-    applies (``cattraj.evaluation.sample_config_for``), so both build the same inputs.
+    """The :class:`SampleConfig` a predictor's samples are built with: ``cattraj eval``'s own rule
+    (:func:`cattraj.evaluation.sample_config_for`), so both build the same inputs."""
+    from cattraj.evaluation import sample_config_for
 
-    ``predictor.sample_config`` when it is one (else the default); rasters only when
-    ``predictor.needs_raster`` is true, with the config's ``raster_spec`` or else
-    ``predictor.raster_spec``; a predictor that needs rasters but names no spec is an error.
-    """
-    cfg = getattr(predictor, "sample_config", None)
-    cfg = cfg if isinstance(cfg, SampleConfig) else SampleConfig()
-    if not getattr(predictor, "needs_raster", False):
-        return replace(cfg, raster_spec=None)
-    spec = cfg.raster_spec if cfg.raster_spec is not None else getattr(predictor, "raster_spec", None)
-    if spec is None:
-        raise CattrajError(f"predictor {getattr(predictor, 'name', predictor)!r} needs rasters but carries "
-                           "no raster spec (sample_config.raster_spec or raster_spec)")
-    return replace(cfg, raster_spec=spec)
+    return sample_config_for(predictor)
 
 
 class InputAssembler:

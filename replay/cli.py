@@ -16,19 +16,10 @@ from replay.sinks.base import Sink
 
 
 def resolve_device(spec: str) -> torch.device:
-    """``auto`` -> cuda when available, else cpu; ``cuda`` without a GPU is an error."""
-    if spec == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    if spec == "cpu":
-        return torch.device("cpu")
-    if spec == "cuda" or spec.startswith("cuda:"):
-        if not torch.cuda.is_available():
-            raise CattrajError(f"--device {spec}: no CUDA GPU is available here (use --device cpu or auto)")
-        dev = torch.device(spec)
-        if dev.index is not None and dev.index >= torch.cuda.device_count():
-            raise CattrajError(f"--device {spec}: only {torch.cuda.device_count()} GPU(s) here")
-        return dev
-    raise CattrajError(f"--device {spec!r}: expected auto, cpu or cuda")
+    """``auto`` -> cuda when available, else cpu; ``cuda`` without a GPU is an error (``cattraj eval``'s rule)."""
+    from cattraj.evaluation import resolve_device as eval_resolve_device
+
+    return eval_resolve_device(spec)
 
 
 def model_name_of(spec: str) -> str:
@@ -87,7 +78,8 @@ def run_replay(*, log: Path, model: str = "cv", rerun: bool = False, connect: st
     sinks = build_sinks(rerun=rerun, connect=connect, save=save, memory_limit=memory_limit, bind=bind,
                         port=port, jsonl=jsonl, metrics_out=metrics_out)
     options = ReplayOptions(rate=rate, target_mode=targets, split=split, start_s=start, end_s=end,
-                            max_batch=batch_size, run_name=run_name, model_name=model_name_of(model))
+                            max_batch=batch_size, run_name=run_name, model_name=model_name_of(model),
+                            model_spec=model)
     result = ReplayEngine(log, predictor, dev, sinks, options).run()
     if not quiet:
         print(result.summary.format(), file=sys.stderr)

@@ -58,7 +58,9 @@ class ReplayOptions:
             ``[start_s, end_s]`` (earlier samples are still read: they are the history).
         max_batch: most targets per forward pass (0 = all targets of a sample at once).
         run_name: part of the recording id.
-        model_name: how the model is named in outputs (default: the predictor's ``name``).
+        model_name: how the model is named in the recording id (default: the predictor's ``name``).
+        model_spec: the ``--model`` argument, as ``cattraj eval`` names the model in metrics.json
+            (default: ``model_name``).
     """
 
     rate: float = 1.0
@@ -69,6 +71,7 @@ class ReplayOptions:
     max_batch: int = 0
     run_name: str = "replay"
     model_name: str | None = None
+    model_spec: str | None = None
 
 
 @dataclass
@@ -119,9 +122,12 @@ class ReplayEngine:
         opts = self.options
         plan = TargetPlan(full, opts.target_mode, opts.split)
         first, last = self._sample_range(full)
+        model_name = opts.model_name or str(getattr(self.predictor, "name", "model"))
         run = RunInfo(
-            log_path=self.log_path, scene_name=full.name,
-            model_name=opts.model_name or str(getattr(self.predictor, "name", "model")),
+            log_path=self.log_path, scene_name=full.name, model_name=model_name,
+            model_spec=opts.model_spec or model_name, format_version=header.format_version,
+            scored_keys=tuple((full.instance_tokens[int(full.ann_instance[a])], full.sample_tokens[int(full.ann_sample[a])])
+                              for a in plan.scored_order),
             run_name=opts.run_name, device=str(self.device), target_mode=opts.target_mode,
             split=plan.split, rate=opts.rate, target_instances=tuple(plan.all_instances(full)),
             properties=self._properties(header, plan),

@@ -51,7 +51,9 @@ class TargetPlan:
             raise CattrajError(f"unknown target mode {mode!r}; valid modes: {', '.join(TARGET_MODES)}")
         self.mode, self.split = mode, resolve_split(full, mode, split)
         scored = np.asarray(select_targets(full, mode, self.split), dtype=np.int64)
-        self.scored = set(scored.tolist())
+        #: The scored annotations in ``select_targets`` order (``cattraj eval``'s record order).
+        self.scored_order: list[int] = scored.tolist()
+        self.scored = set(self.scored_order)
         self._scored_by_sample: dict[int, list[int]] = {}
         for a in sorted(self.scored):
             self._scored_by_sample.setdefault(int(full.ann_sample[a]), []).append(a)

@@ -13,14 +13,10 @@ import numpy as np
 import pytest
 import torch
 
-from cattraj.batch import local_to_global
 from cattraj.classes import MOVING_CLASSES, class_of_category
 from cattraj.errors import CattrajError
 from cattraj.logformat import read_scene
-from cattraj.metrics.aggregate import aggregate, compute_sample_metrics
-from cattraj.metrics.ground_truth import future_positions
 from cattraj.predictors.base import load_predictor
-from cattraj.samples import SampleBuilder, SampleConfig
 from cattraj.targets import select_targets
 from replay.clock import ReplayClock
 from replay.engine import ReplayEngine, ReplayOptions
@@ -208,53 +204,52 @@ def test_oracle_gets_the_true_future_only_it(road_log):
         oracle.summary.metrics == cv.summary.metrics
 
 
-def eval_pipeline(log: Path, predictor, mode: str):
-    """What ``cattraj eval`` computes for one log: samples from the whole scene, one batch, the
-    predictor, the metrics module."""
-    scene = read_scene(log)
-    anns = select_targets(scene, mode, scene.splits[0] if mode == "split" else None)
-    builder = SampleBuilder(SampleConfig(raster_spec=getattr(predictor, "raster_spec", None)))
-    samples = [builder.build(scene, a) for a in anns]
-    batch = SampleBuilder.collate(samples)
-    out = predictor.predict(batch)
-    traj = local_to_global(out.trajectories.detach().double().numpy(), batch.origin, batch.yaw)
-    probs = out.probabilities.detach().double().numpy()
-    gts = [future_positions(scene, a) for a in anns]
-    recs = compute_sample_metrics(list(traj), list(probs), gts, [scene.map] * len(anns),
-                                  batch.instance_tokens, batch.sample_tokens, batch.class_names)
-    return {(s.instance_token, s.sample_token): (traj[i], probs[i]) for i, s in enumerate(samples)}, recs
+def eval_selection(mode: str) -> dict:
+    return {"split": "mini_train"} if mode == "split" else {"targets": mode}
 
 
 @pytest.mark.parametrize("mode", ["split", "moving", "all"])
-def test_consistent_with_the_metrics_pipeline(road_log, tmp_path, mode):
+def test_consistent_with_cattraj_eval(road_log, mode):
     """Same log, model and targets: the replay's scored predictions and per-target records equal
-    the metrics pipeline's, and its metrics.json holds the same aggregate."""
-    from replay.sinks.metrics_sink import MetricsSink
+    those of ``cattraj eval`` (:func:`cattraj.evaluation.evaluate_logs`) exactly, for a model with
+    attention, one that reads rasters, and the constant-velocity baseline."""
+    from cattraj.evaluation import evaluate_logs
 
-    sink = MetricsSink(tmp_path / "m")
     for predictor in (AttentionPredictor(), RasterPredictor(), load_predictor("cv")):
-        res = replay(road_log, predictor, sinks=[sink], mode=mode)
-        ref_pred, ref = eval_pipeline(road_log, predictor, mode)
-        got = res.records
-        assert got is not None and len(got) == len(ref) > 0
+        res = replay(road_log, predictor, mode=mode)
+        ref = evaluate_logs(road_log.parent, predictor, **eval_selection(mode))
+        got, want = res.records, ref.report.samples
+        assert got is not None and len(got) == len(want) > 0
         key = lambda r: list(zip(r.instance_tokens, r.sample_tokens))  # noqa: E731
         order = {k: i for i, k in enumerate(key(got))}
-        idx = np.array([order[k] for k in key(ref)])
+        idx = np.array([order[k] for k in key(want)])
         for name in ("min_ade", "min_fde", "miss", "offroad", "num_modes"):
-            np.testing.assert_array_equal(getattr(got, name)[idx], getattr(ref, name), err_msg=name)
+            np.testing.assert_array_equal(getattr(got, name)[idx], getattr(want, name), err_msg=name)
         preds = predictions(res)
-        for k, (traj, probs) in ref_pred.items():
+        for k, traj, probs in zip(key(want), ref.trajectories, ref.probabilities):
             np.testing.assert_array_equal(preds[k][0], traj)
             np.testing.assert_array_equal(preds[k][1], probs)
-        want = aggregate(ref).metrics
-        for k, v in want.items():
+        for k, v in ref.report.metrics.items():
             assert res.summary.metrics[k] == pytest.approx(v, rel=1e-12, abs=1e-12), k
-        written = json.loads((tmp_path / "m" / "metrics.json").read_text())
-        for k, v in want.items():
-            assert written[k] == pytest.approx(v, rel=1e-12, abs=1e-12), k
-        assert written["num_samples"] == len(ref)
-        assert (tmp_path / "m" / "samples.csv").read_text().count("\n") == len(ref) + 1
-        assert json.loads((tmp_path / "m" / "replay.json").read_text())["samples"] == NUM_SAMPLES
+
+
+@pytest.mark.parametrize("mode", ["split", "moving"])
+def test_metrics_out_writes_the_files_of_cattraj_eval(road_log, tmp_path, mode, capsys):
+    """``cattraj replay --metrics-out`` and ``cattraj eval --out`` write byte-identical
+    predictions.json, metrics.json and samples.csv for the same log, model and targets."""
+    from cattraj.evaluation import run_eval
+
+    run_eval(road_log.parent, "cv", tmp_path / "eval", device="cpu", echo=False, progress=False,
+             **eval_selection(mode))
+    extra = ["--split", "mini_train"] if mode == "split" else []
+    code, err = cli(["replay", str(road_log), "--model", "cv", "--rate", "0", "--device", "cpu", "--targets", mode,
+                     *extra, "--metrics-out", str(tmp_path / "replay")], capsys)
+    assert code == 0, err
+    for name in ("predictions.json", "metrics.json", "samples.csv"):
+        assert (tmp_path / "replay" / name).read_bytes() == (tmp_path / "eval" / name).read_bytes(), name
+    summary = json.loads((tmp_path / "replay" / "replay.json").read_text())
+    assert summary["samples"] == NUM_SAMPLES and summary["scored"] == json.loads(
+        (tmp_path / "eval" / "metrics.json").read_text())["num_samples"]
 
 
 def test_split_targets_are_the_challenge_tokens(road_log):

@@ -350,7 +350,8 @@ def _fake_viewer(tmp_path: Path, body: str) -> Path:
 
 def test_spawned_viewer_binds_localhost_with_the_memory_limit(tmp_path):
     """The spawned executable gets --bind 127.0.0.1 and --memory-limit; a stand-in that records its
-    arguments and runs a real (headless) Rerun server on them receives the recording."""
+    arguments and runs a real (headless) Rerun server on them receives the recording, and --save
+    beside it writes the same samples to a file."""
     psutil = pytest.importorskip("psutil")
     from viz.recorder import RerunOptions, RerunRecorder
 
@@ -363,7 +364,8 @@ def test_spawned_viewer_binds_localhost_with_the_memory_limit(tmp_path):
         f"os.environ['HOME'] = {str(tmp_path)!r}\n"
         f"os.execv({RERUN!r}, [{RERUN!r}, '--bind', bind, '--port', port, '--save', {str(out)!r}])\n"))
     port = _free_port()
-    opts = RerunOptions(spawn=True, port=port, memory_limit="750MB", viewer_executable=str(exe))
+    saved = tmp_path / "saved.rrd"
+    opts = RerunOptions(spawn=True, save=saved, port=port, memory_limit="750MB", viewer_executable=str(exe))
     rec = RerunRecorder(opts, scene_name="s", model_name="m", run_name="r", target_tokens=[])
     rec.open()
     try:
@@ -378,6 +380,7 @@ def test_spawned_viewer_binds_localhost_with_the_memory_limit(tmp_path):
             rec.log_sample(f)
         rec.close()
         assert _wait_rows(out, layout.EGO, 2).get(layout.EGO) == 2
+        assert rows_per_entity(saved).get(layout.EGO) == 2
     finally:
         os.killpg(rec._viewer.pid, signal.SIGTERM)  # its own session: the stand-in and its child
         rec._viewer.wait(timeout=10)

@@ -25,6 +25,10 @@ class RunInfo:
         target_instances: instance tokens of every target of the log, most often a target first
             (layout only).
         properties: free-form strings recorded with the run (versions, options).
+        model_spec: the model as ``cattraj eval`` names it (the ``--model`` argument).
+        format_version: the log's format version.
+        scored_keys: ``(instance, sample)`` of every scored target of the log, in ``cattraj eval``'s
+            record order.
     """
 
     log_path: Path
@@ -37,6 +41,9 @@ class RunInfo:
     rate: float
     target_instances: tuple[str, ...] = ()
     properties: dict[str, str] = field(default_factory=dict)
+    model_spec: str = ""
+    format_version: str = ""
+    scored_keys: tuple[tuple[str, str], ...] = ()
 
 
 @runtime_checkable
