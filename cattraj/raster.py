@@ -159,10 +159,14 @@ class Rasterizer:
         layers = scene.map
         maps = self._maps.get(layers)
         if maps is None:
-            lane_px = max(1, int(round(DEVKIT_LANE_THICKNESS_PX * self.spec.resolution / layers.resolution)))
+            # A raster coarser than the grid by k or more gets its lane headings on every k-th grid
+            # pixel (a smaller image to warp), drawn at the raster's lane width; the polygon layers
+            # keep the full grid (sampling them coarser would double their edge error).
+            step = max(1, int(self.spec.resolution / layers.resolution + 1e-9))
+            lane_px = max(1, int(round(DEVKIT_LANE_THICKNESS_PX * self.spec.resolution / (layers.resolution * step))))
             margin = self.geometry.window_radius_m() + 2.0
             bounds = map_bounds(layers, margin)
-            maps = build_map_images(layers, bounds, lane_px)
+            maps = build_map_images(layers, bounds, lane_px, step)
             self._maps.put(layers, maps)
         return maps  # type: ignore[return-value]
 
@@ -177,7 +181,7 @@ class Rasterizer:
     def _boxes(self, entry: _SceneEntry, scene: Scene, sample_index: int) -> SampleBoxes:
         boxes = entry.boxes.get(sample_index)
         if boxes is None:
-            boxes = sample_boxes(scene, sample_index, float(self.spec.history_seconds))
+            boxes = sample_boxes(scene, sample_index, float(self.spec.history_seconds), self.geometry.resolution)
             entry.boxes[sample_index] = boxes
         return boxes
 
@@ -204,34 +208,49 @@ class Rasterizer:
             self._agent_canvas = np.zeros((n, n, 3), dtype=np.uint8)
         return self._lane_canvas, self._agent_canvas
 
-    def _lane_lines(self, maps: MapImages, x: float, y: float) -> list[np.ndarray]:
-        """The lanes near the target as int32 canvas polylines, snapped like the devkit's ``int``."""
+    def _lane_lines(self, maps: MapImages, x: float, y: float,
+                    to_window: np.ndarray) -> tuple[list[np.ndarray], tuple[int, int, int, int]]:
+        """The lanes near the target as int32 canvas polylines, snapped like the devkit's ``int``,
+        and the canvas box ``(u0, v0, u1, v1)`` they may touch.
+
+        Only segments with an end within reach of the output window are kept (lane points are about
+        1 m apart; consecutive kept segments of a lane form one polyline, which cv2 draws exactly as
+        the devkit's separate segments).
+        """
         geom = self.geometry
-        reach = (geom.canvas_px / 2 + 4) * geom.resolution
+        reach = geom.window_radius_m() + 2.0
         near = maps.lanes_near(x - reach, y - reach, x + reach, y + reach)
         if len(near) == 0:
-            return []
+            return [], (0, 0, 0, 0)
         off = maps.lane_offsets
-        idx = np.concatenate([np.arange(off[k], off[k + 1]) for k in near])
-        lane_of = np.repeat(np.arange(len(near)), off[near + 1] - off[near])
+        starts, stops = off[near], off[near + 1]
+        lengths = stops - starts
+        idx = np.repeat(starts - np.cumsum(lengths) + lengths, lengths) + np.arange(int(lengths.sum()))
+        lane_of = np.repeat(np.arange(len(near)), lengths)
         pts = maps.lane_points[idx]
         centre = float(int(geom.canvas_px / 2))  # the devkit's agent_pixels
         cols = np.trunc(centre + (pts[:, 0] - x) / geom.resolution)
         rows = np.trunc(centre + (-(pts[:, 1] - y) / geom.resolution))
-        # Keep the segments with an end on (or next to) the canvas; consecutive kept segments of a
-        # lane form one polyline (cv2 draws a polyline exactly as the devkit's separate segments).
-        margin = DEVKIT_LANE_THICKNESS_PX + 2 + 1.0 / geom.resolution  # lane points are ~1 m apart
-        n = geom.canvas_px
-        inside = (cols >= -margin) & (cols <= n + margin) & (rows >= -margin) & (rows <= n + margin)
-        same_lane = lane_of[1:] == lane_of[:-1]
-        seg = same_lane & (inside[1:] | inside[:-1])
+        wc = to_window[0, 0] * cols + to_window[0, 1] * rows + to_window[0, 2]
+        wr = to_window[1, 0] * cols + to_window[1, 1] * rows + to_window[1, 2]
+        margin = DEVKIT_LANE_THICKNESS_PX + 2 + 1.5 / geom.resolution
+        size = geom.size_px
+        inside = (wc >= -margin) & (wc <= size + margin) & (wr >= -margin) & (wr <= size + margin)
+        seg = (lane_of[1:] == lane_of[:-1]) & (inside[1:] | inside[:-1])
         if not seg.any():
-            return []
+            return [], (0, 0, 0, 0)
         canvas_pts = np.stack([cols, rows], axis=1).astype(np.int32)
-        # Runs of kept segments: a run starting at segment s covers points s .. e+1.
+        # Runs of kept segments: a run of segments s .. e-1 covers points s .. e.
         edges = np.diff(np.concatenate([[0], seg.astype(np.int8), [0]]))
-        starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
-        return [canvas_pts[a:b + 1] for a, b in zip(starts.tolist(), ends.tolist())]
+        run_starts, run_ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+        used = np.zeros(len(pts), dtype=bool)
+        used[:-1] |= seg
+        used[1:] |= seg
+        n = geom.canvas_px
+        pad = DEVKIT_LANE_THICKNESS_PX
+        u0, v0 = (int(np.clip(v, 0, n)) for v in canvas_pts[used].min(axis=0) - pad)
+        u1, v1 = (int(np.clip(v, 0, n)) for v in canvas_pts[used].max(axis=0) + pad + 1)
+        return [canvas_pts[a:b + 1] for a, b in zip(run_starts.tolist(), run_ends.tolist())], (u0, v0, u1, v1)
 
     def _render_into(self, out: np.ndarray, entry: _SceneEntry, scene: Scene, boxes: SampleBoxes,
                      target_ann: int, layers: dict[str, np.ndarray] | None = None) -> None:
@@ -244,34 +263,34 @@ class Rasterizer:
         lane_canvas, agent_canvas = self._canvases()
         to_window = geom.canvas_to_output(np.float64(yaw))
         # Polygon layers: nearest samples of the coloured global grid.
-        m_static = geom.static_to_grid(x, y, yaw, maps.resolution, maps.origin_px)
-        label = cv2.warpAffine(maps.static_label, m_static, size, flags=cv2.INTER_NEAREST | inverse,
-                               borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-        cv2.LUT(cv2.merge((label, label, label)), maps.palette, dst=out)
+        m_static = geom.static_to_grid(x, y, yaw, maps.static_resolution, maps.origin_xy)
+        cv2.warpAffine(maps.static_rgb, m_static, size, dst=out, flags=cv2.INTER_NEAREST | inverse,
+                       borderMode=cv2.BORDER_CONSTANT, borderValue=0)
         if layers is not None:
             layers["static"] = out.copy()
             layers["lanes"] = np.zeros_like(out)
             layers["agents"] = np.zeros_like(out)
         # Lanes: the devkit's lines on its canvas (coverage only), warped with bilinear interpolation
         # as it rotates its canvas, times the colour of the lane heading under each pixel.
-        lines = self._lane_lines(maps, x, y)
+        lines, (u0, v0, u1, v1) = self._lane_lines(maps, x, y, to_window)
         if lines:
             cv2.polylines(lane_canvas, lines, False, 255, DEVKIT_LANE_THICKNESS_PX, cv2.LINE_8)
             cov = cv2.warpAffine(lane_canvas, to_window, size, flags=cv2.INTER_LINEAR,
                                  borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-            lane_canvas.fill(0)
+            lane_canvas[v0:v1, u0:u1] = 0
             if cv2.countNonZero(cov):
-                m_lanes = geom.lanes_to_grid(x, y, yaw, maps.resolution, maps.origin_px)
+                m_lanes = geom.lanes_to_grid(x, y, yaw, maps.code_resolution, maps.origin_xy)
                 code = cv2.warpAffine(maps.lane_code, m_lanes, size, flags=cv2.INTER_NEAREST | inverse,
                                       borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-                lanes = cv2.LUT(cv2.merge((code, code, code)), lane_hue_lut(yaw))
-                lanes = cv2.multiply(lanes, cv2.merge((cov, cov, cov)), scale=1.0 / 255.0)
+                # Three single-channel lookups: OpenCV's 3-channel LUT is several times slower.
+                lut = lane_hue_lut(yaw)
+                lanes = cv2.merge([cv2.multiply(cv2.LUT(code, lut[k]), cov, scale=1.0 / 255.0) for k in range(3)])
                 _combine(out, lanes)
                 if layers is not None:
                     layers["lanes"] = lanes
         # Agents: the devkit's boxes on its canvas, warped into (the touched part of) the window.
         drawn = draw_boxes(agent_canvas, boxes, geom, int(scene.ann_instance[target_ann]),
-                           np.array([x, y]), yaw)
+                           np.array([x, y]), to_window)
         if drawn is not None:
             (c0, r0, c1, r1), (u0, v0, u1, v1) = drawn
             part = to_window.copy()

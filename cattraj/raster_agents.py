@@ -40,6 +40,9 @@ class SampleBoxes:
         size_wl: ``(n, 2)`` width and length, metres.
         colour_other: per box, its RGB colour when its instance is not the target.
         colour_target: per box, its RGB colour when it is (faded red).
+        corner_terms: ``(n, 4)`` float32, the target-independent products of ``cv2.boxPoints`` at the
+            raster's resolution: ``sin*0.5*width, cos*0.5*length, cos*0.5*width, sin*0.5*length``
+            (pixels), with ``angle = -yaw``.
     """
 
     ann: np.ndarray
@@ -49,6 +52,7 @@ class SampleBoxes:
     size_wl: np.ndarray
     colour_other: tuple[tuple[int, int, int], ...]
     colour_target: tuple[tuple[int, int, int], ...]
+    corner_terms: np.ndarray
 
     def __len__(self) -> int:
         return len(self.ann)
@@ -79,8 +83,9 @@ def history_chains(scene: Scene, sample_index: int, history_seconds: float) -> l
     return chains
 
 
-def sample_boxes(scene: Scene, sample_index: int, history_seconds: float) -> SampleBoxes:
-    """Every box drawn at ``sample_index`` (what the devkit draws for any target of that sample)."""
+def sample_boxes(scene: Scene, sample_index: int, history_seconds: float, resolution: float) -> SampleBoxes:
+    """Every box drawn at ``sample_index`` (what the devkit draws for any target of that sample),
+    for a raster of ``resolution`` metres per pixel."""
     chains = history_chains(scene, sample_index, history_seconds)
     anns = np.array([a for chain in chains for a in chain], dtype=np.int64)
     other: list[tuple[int, int, int]] = []
@@ -89,12 +94,20 @@ def sample_boxes(scene: Scene, sample_index: int, history_seconds: float) -> Sam
         category = scene.instance_categories[int(scene.ann_instance[chain[-1]])]
         other.extend(faded_colours(category_colour(category), len(chain)))
         target.extend(faded_colours(TARGET_COLOUR, len(chain)))
+    yaw = scene.ann_yaw[anns] if len(anns) else np.zeros(0)
+    size_wl = scene.ann_size[anns, :2] if len(anns) else np.zeros((0, 2))
+    # cv2.boxPoints(((col, row), (length, width), -yaw in degrees)) in float32, as OpenCV computes it:
+    # b = cos(angle) * 0.5, a = sin(angle) * 0.5, then products with its size (width = length here).
+    angle = (-yaw * 180 / np.pi) * np.pi / 180.0
+    b = np.cos(angle).astype(np.float32) * np.float32(0.5)
+    a = np.sin(angle).astype(np.float32) * np.float32(0.5)
+    width = (size_wl[:, 0] / resolution).astype(np.float32)  # cv2's size.height
+    length = (size_wl[:, 1] / resolution).astype(np.float32)  # cv2's size.width
+    terms = np.stack([a * width, b * length, b * width, a * length], axis=1).astype(np.float32)
     return SampleBoxes(
         ann=anns, instance=scene.ann_instance[anns].astype(np.int64) if len(anns) else np.zeros(0, np.int64),
-        xy=scene.ann_translation[anns, :2] if len(anns) else np.zeros((0, 2)),
-        yaw=scene.ann_yaw[anns] if len(anns) else np.zeros(0),
-        size_wl=scene.ann_size[anns, :2] if len(anns) else np.zeros((0, 2)),
-        colour_other=tuple(other), colour_target=tuple(target))
+        xy=scene.ann_translation[anns, :2] if len(anns) else np.zeros((0, 2)), yaw=yaw, size_wl=size_wl,
+        colour_other=tuple(other), colour_target=tuple(target), corner_terms=terms.reshape(-1, 4))
 
 
 def canvas_corners(boxes: SampleBoxes, geom: WindowGeometry, target_xy: np.ndarray) -> np.ndarray:
@@ -104,30 +117,29 @@ def canvas_corners(boxes: SampleBoxes, geom: WindowGeometry, target_xy: np.ndarr
     snapped centre, then truncates like ``np.intp``.
     """
     res, half = geom.resolution, geom.half
-    dx = boxes.xy[:, 0] - target_xy[0]
-    dy = boxes.xy[:, 1] - target_xy[1]
-    row = np.trunc(half + (-dy / res)).astype(np.float32)
-    col = np.trunc(half + dx / res).astype(np.float32)
-    width = (boxes.size_wl[:, 0] / res).astype(np.float32)  # cv2's size.height
-    length = (boxes.size_wl[:, 1] / res).astype(np.float32)  # cv2's size.width
-    angle = (-boxes.yaw * 180 / np.pi) * np.pi / 180.0
-    b = np.cos(angle).astype(np.float32) * np.float32(0.5)
-    a = np.sin(angle).astype(np.float32) * np.float32(0.5)
+    col = np.trunc(half + (boxes.xy[:, 0] - target_xy[0]) / res).astype(np.float32)
+    row = np.trunc(half + (-(boxes.xy[:, 1] - target_xy[1]) / res)).astype(np.float32)
+    aw, bl, bw, al = boxes.corner_terms.T
     two = np.float32(2)
-    p0x, p0y = col - a * width - b * length, row + b * width - a * length
-    p1x, p1y = col + a * width - b * length, row - b * width - a * length
-    pts = np.stack([np.stack([p0x, p0y], -1), np.stack([p1x, p1y], -1),
-                    np.stack([two * col - p0x, two * row - p0y], -1),
-                    np.stack([two * col - p1x, two * row - p1y], -1)], axis=1)
+    pts = np.empty((len(col), 4, 2), dtype=np.float32)
+    pts[:, 0, 0] = col - aw - bl
+    pts[:, 0, 1] = row + bw - al
+    pts[:, 1, 0] = col + aw - bl
+    pts[:, 1, 1] = row - bw - al
+    pts[:, 2, 0] = two * col - pts[:, 0, 0]
+    pts[:, 2, 1] = two * row - pts[:, 0, 1]
+    pts[:, 3, 0] = two * col - pts[:, 1, 0]
+    pts[:, 3, 1] = two * row - pts[:, 1, 1]
     return np.trunc(pts).astype(np.float64)
 
 
 def draw_boxes(canvas: np.ndarray, boxes: SampleBoxes, geom: WindowGeometry, target_instance: int,
-               target_xy: np.ndarray, target_yaw: float) -> tuple[tuple[int, int, int, int], tuple[int, int, int, int]] | None:
+               target_xy: np.ndarray, to_window: np.ndarray) -> tuple[tuple[int, int, int, int], tuple[int, int, int, int]] | None:
     """Fill the sample's boxes for one target into ``canvas`` (``(N, N, 3)`` uint8, all zero).
 
     The target instance's boxes are red (faded), the others by category; later boxes cover earlier
-    ones. Only boxes that reach the output window are drawn.
+    ones. Only boxes that reach the output window are drawn. ``to_window`` is the ``(2, 3)``
+    canvas -> window map (:meth:`WindowGeometry.canvas_to_output`).
 
     Returns:
         None when nothing was drawn, else ``(window_box, canvas_box)``: the output-window box
@@ -138,7 +150,7 @@ def draw_boxes(canvas: np.ndarray, boxes: SampleBoxes, geom: WindowGeometry, tar
         return None
     corners = canvas_corners(boxes, geom, target_xy)
     n = geom.canvas_px
-    m = geom.canvas_to_output(np.float64(target_yaw))
+    m = to_window
     out = corners @ m[:, :2].T + m[:, 2]
     size = geom.size_px
     lo_out, hi_out = out.min(axis=1), out.max(axis=1)

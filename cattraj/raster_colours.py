@@ -123,10 +123,11 @@ _CODE_YAW = np.arange(YAW_CODES, dtype=np.float64) * (2.0 * np.pi / YAW_CODES)
 
 
 def lane_hue_lut(agent_yaw: float) -> np.ndarray:
-    """``(256, 1, 3)`` uint8 RGB ``cv2.LUT`` table from lane code to lane colour for a target of ``agent_yaw``.
+    """``(3, 256)`` uint8: per RGB channel, a ``cv2.LUT`` table from lane code to that channel of the
+    lane colour for a target of ``agent_yaw``.
 
     Looked up in a table of :func:`lane_colour` over the heading difference in 4096 steps (the
     colour is within a level of the exact one, on top of the codes' own half-step).
     """
     steps = np.rint((agent_yaw - _CODE_YAW) * (_DIFF_STEPS / (2.0 * np.pi))).astype(np.int64) % _DIFF_STEPS
-    return _DIFF_TABLE[steps].reshape(YAW_CODES, 1, 3)
+    return np.ascontiguousarray(_DIFF_TABLE[steps].T)

@@ -98,12 +98,14 @@ class WindowGeometry:
         return m
 
     # -- output -> global grid ---------------------------------------------------------------------
-    def _world_to_grid(self, grid_res: float, grid_origin: tuple[int, int]) -> np.ndarray:
-        j0, i0 = grid_origin
-        return np.array([[1 / grid_res, 0, -j0], [0, 1 / grid_res, -i0], [0, 0, 1.0]])
+    @staticmethod
+    def _world_to_grid(grid_res: float, grid_origin: tuple[float, float]) -> np.ndarray:
+        """World metres -> pixel of a grid whose pixel (0, 0) samples ``grid_origin`` (metres)."""
+        x0, y0 = grid_origin
+        return np.array([[1 / grid_res, 0, -x0 / grid_res], [0, 1 / grid_res, -y0 / grid_res], [0, 0, 1.0]])
 
     def static_to_grid(self, x: np.ndarray, y: np.ndarray, yaw: np.ndarray, grid_res: float,
-                       grid_origin: tuple[int, int]) -> np.ndarray:
+                       grid_origin: tuple[float, float]) -> np.ndarray:
         """``(..., 2, 3)``: output pixel ``(C, R)`` -> global grid pixel ``(j, i)`` for the polygon layers."""
         x, y, yaw = (np.asarray(v, dtype=np.float64) for v in (x, y, yaw))
         n = self.canvas_px
@@ -122,7 +124,7 @@ class WindowGeometry:
         return full[..., :2, :]
 
     def lanes_to_grid(self, x: np.ndarray, y: np.ndarray, yaw: np.ndarray, grid_res: float,
-                      grid_origin: tuple[int, int]) -> np.ndarray:
+                      grid_origin: tuple[float, float]) -> np.ndarray:
         """``(..., 2, 3)``: output pixel -> global grid pixel for what the devkit draws on its canvas.
 
         Inverts the rotation and crop, undoes the mean half-pixel of the devkit's ``floor`` snapping,

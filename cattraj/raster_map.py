@@ -5,9 +5,8 @@ A scene's :class:`~cattraj.scene.MapLayers` hold binary masks on the global 0.1 
 full-map mask; rows grow with y) and lane centrelines as 1 m poses. From them we build, once per
 scene and raster resolution (:class:`MapImages`):
 
-* ``static_label``: which polygon layer shows at each pixel when they are stacked in the devkit's
-  order (drivable area, then crossings, then walkways, each covering the ones before), and
-  ``palette``, the colour of each label (black, white, grey, blue);
+* ``static_rgb``: the polygon layers coloured and stacked in the devkit's order (drivable area white,
+  then crossings grey, then walkways blue, each covering the ones before);
 * ``lane_code``: the heading of the lane segment the devkit draws last at each pixel (it colours a
   segment by its start pose), as a :func:`~cattraj.raster_colours.lane_code`, drawn with ``cv2.line``
   at the devkit's thickness in the devkit's order (lanes, then lane connectors) and spread two
@@ -15,8 +14,10 @@ scene and raster resolution (:class:`MapImages`):
 * the lane centrelines as one array of points with per-lane offsets and bounding boxes, so that a
   sample can pick the lanes near its target with a few vectorised comparisons.
 
-Per sample the rasterizer warps ``static_label`` and ``lane_code`` into the target's window and draws
-the lane lines' coverage itself (``cattraj.raster``). Two bytes per grid pixel.
+Per sample the rasterizer warps ``static_rgb`` and ``lane_code`` into the target's window and draws
+the lane lines' coverage itself (``cattraj.raster``). About four bytes per grid pixel (an RGB image
+rather than a label image and a colour lookup per sample: OpenCV's 3-channel LUT costs more than
+the warp itself).
 """
 
 from __future__ import annotations
@@ -26,6 +27,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
+from cattraj.errors import CattrajError
 from cattraj.raster_colours import MAP_LAYER_COLOURS, lane_code
 from cattraj.scene import MapLayers
 
@@ -38,23 +40,24 @@ class MapImages:
     """One scene's map, coloured, on a crop of the global grid.
 
     Attributes:
-        origin_px: ``(j0, i0)``, the global grid indices of pixel ``(0, 0)``: its sample point is
-            ``(j0 * resolution, i0 * resolution)`` in the global frame (metres).
-        resolution: metres per pixel of the grid (the map layers' resolution).
-        static_label: ``(H, W)`` uint8, 0 for no layer, else 1 + the index of the topmost polygon
-            layer in :data:`~cattraj.raster_colours.MAP_LAYER_COLOURS`.
-        palette: ``(256, 1, 3)`` uint8 RGB colour of each label (a ``cv2.LUT`` table).
-        lane_code: ``(H, W)`` uint8 lane heading codes (meaningful on and near the lane lines).
+        origin_xy: the global ``(x, y)`` (metres) that pixel ``(0, 0)`` of both images samples; pixel
+            ``(i, j)`` samples ``origin_xy + (j, i) * resolution`` of its image.
+        static_resolution: metres per pixel of ``static_rgb`` (the map layers' grid).
+        code_resolution: metres per pixel of ``lane_code``: the grid's times ``step``.
+        step: ``lane_code`` keeps every ``step``-th grid pixel (1, or more for coarse rasters).
+        static_rgb: ``(H, W, 3)`` uint8 RGB, the coloured polygon layers.
+        lane_code: ``(H', W')`` uint8 lane heading codes (meaningful on and near the lane lines).
         lane_thickness_px: the ``cv2.line`` thickness the codes were drawn with, in grid pixels.
         lane_points: ``(n, 2)`` float64, every lane's centreline points (global x, y), lane after lane.
         lane_offsets: ``(L + 1,)`` int64, lane ``k`` is ``lane_points[lane_offsets[k]:lane_offsets[k+1]]``.
         lane_bounds: ``(L, 4)`` float64 ``x_min, y_min, x_max, y_max`` of each lane's points.
     """
 
-    origin_px: tuple[int, int]
-    resolution: float
-    static_label: np.ndarray
-    palette: np.ndarray
+    origin_xy: tuple[float, float]
+    static_resolution: float
+    code_resolution: float
+    step: int
+    static_rgb: np.ndarray
     lane_code: np.ndarray
     lane_thickness_px: int
     lane_points: np.ndarray
@@ -63,11 +66,12 @@ class MapImages:
 
     @property
     def shape(self) -> tuple[int, int]:
-        return int(self.lane_code.shape[0]), int(self.lane_code.shape[1])
+        """``(H, W)`` of ``static_rgb``."""
+        return int(self.static_rgb.shape[0]), int(self.static_rgb.shape[1])
 
     @property
     def nbytes(self) -> int:
-        return self.static_label.nbytes + self.lane_code.nbytes + self.lane_points.nbytes
+        return self.static_rgb.nbytes + self.lane_code.nbytes + self.lane_points.nbytes
 
     def lanes_near(self, x_min: float, y_min: float, x_max: float, y_max: float) -> np.ndarray:
         """Indices of the lanes whose points' box meets the box ``[x_min, x_max] x [y_min, y_max]``."""
@@ -83,31 +87,30 @@ def _crop_box(layers: MapLayers, bounds_xy: tuple[float, float, float, float]) -
             int(np.ceil(x1 / res)) + 2, int(np.ceil(y1 / res)) + 2)
 
 
-def _static_label(layers: MapLayers, box: tuple[int, int, int, int]) -> np.ndarray:
+def _static_image(layers: MapLayers, box: tuple[int, int, int, int], step: int) -> np.ndarray:
+    """The coloured layers on grid pixels ``box[0] + step * j``, ``box[1] + step * i``."""
     j0, i0, j1, i1 = box
-    out = np.zeros((i1 - i0, j1 - j0), dtype=np.uint8)
+    shape = (len(range(i0, i1, step)), len(range(j0, j1, step)))
+    out = np.zeros(shape + (3,), dtype=np.uint8)
     if not layers.masks:
         return out
     col0, row0 = layers.origin_px
     h, w = layers.shape
-    # Overlap of the wanted box with the stored crop, in both index systems.
-    sj0, si0 = max(j0, col0), max(i0, row0)
-    sj1, si1 = min(j1, col0 + w), min(i1, row0 + h)
-    if sj1 <= sj0 or si1 <= si0:
+    # Rows/columns of ours that fall on the stored crop, and the stored indices they sample.
+    rows = np.arange(i0, i1, step) - row0
+    cols = np.arange(j0, j1, step) - col0
+    ri = np.flatnonzero((rows >= 0) & (rows < h))
+    ci = np.flatnonzero((cols >= 0) & (cols < w))
+    if len(ri) == 0 or len(ci) == 0:
         return out
-    dst = out[si0 - i0:si1 - i0, sj0 - j0:sj1 - j0]
-    for label, (name, _) in enumerate(MAP_LAYER_COLOURS, start=1):
+    src_rows = slice(rows[ri[0]], rows[ri[-1]] + 1, step)
+    src_cols = slice(cols[ci[0]], cols[ci[-1]] + 1, step)
+    dst = out[ri[0]:ri[-1] + 1, ci[0]:ci[-1] + 1]
+    for name, colour in MAP_LAYER_COLOURS:
         mask = layers.masks.get(name)
         if mask is not None:
-            dst[mask[si0 - row0:si1 - row0, sj0 - col0:sj1 - col0] != 0] = label
+            dst[mask[src_rows, src_cols] != 0] = colour
     return out
-
-
-def _palette() -> np.ndarray:
-    palette = np.zeros((256, 1, 3), dtype=np.uint8)
-    for label, (_, colour) in enumerate(MAP_LAYER_COLOURS, start=1):
-        palette[label, 0] = colour
-    return palette
 
 
 def _ordered_lanes(layers: MapLayers) -> list[np.ndarray]:
@@ -116,17 +119,16 @@ def _ordered_lanes(layers: MapLayers) -> list[np.ndarray]:
     return [np.asarray(lane.poses, dtype=np.float64).reshape(-1, 3) for lane in ordered]
 
 
-def _lane_code_image(lanes: list[np.ndarray], res: float, box: tuple[int, int, int, int],
-                     thickness: int) -> np.ndarray:
-    j0, i0, j1, i1 = box
-    cov = np.zeros((i1 - i0, j1 - j0), dtype=np.uint8)
+def _lane_code_image(lanes: list[np.ndarray], origin_xy: tuple[float, float], res: float,
+                     shape: tuple[int, int], thickness: int) -> np.ndarray:
+    cov = np.zeros(shape, dtype=np.uint8)
     code = np.zeros_like(cov)
     margin = thickness + 2
     scale = float(1 << _SHIFT)
     for poses in lanes:
         if len(poses) < 2:
             continue
-        px = np.stack([poses[:, 0] / res - j0, poses[:, 1] / res - i0], axis=1)
+        px = np.stack([(poses[:, 0] - origin_xy[0]) / res, (poses[:, 1] - origin_xy[1]) / res], axis=1)
         lo, hi = px.min(axis=0), px.max(axis=0)
         if hi[0] < -margin or hi[1] < -margin or lo[0] > cov.shape[1] + margin or lo[1] > cov.shape[0] + margin:
             continue
@@ -135,8 +137,9 @@ def _lane_code_image(lanes: list[np.ndarray], res: float, box: tuple[int, int, i
         cv2.polylines(cov, [np.asarray(fixed, dtype=np.int32)], False, 255, thickness, cv2.LINE_8, _SHIFT)
         for k in range(len(fixed) - 1):
             cv2.line(code, fixed[k], fixed[k + 1], codes[k], thickness, cv2.LINE_8, _SHIFT)
-    # Spread codes outwards (two pixels) so that edge samples find a heading; off the lanes ``code``
-    # is 0, so the 5x5 maximum is the largest nearby lane's code.
+    # Spread codes outwards (two pixels) so that every pixel the devkit's softened lines reach finds
+    # a heading; off the lanes ``code`` is 0, so the 5x5 maximum is the largest nearby lane's code.
+    # (Wider spreads cost agreement where lanes overlap: the maximum is not the devkit's order.)
     return np.where(cov > 0, code, cv2.dilate(code, np.ones((5, 5), np.uint8)))
 
 
@@ -165,24 +168,31 @@ def map_bounds(layers: MapLayers, margin_m: float) -> tuple[float, float, float,
 
 
 def build_map_images(layers: MapLayers, bounds_xy: tuple[float, float, float, float],
-                     lane_thickness_px: int) -> MapImages:
+                     lane_thickness_px: int, step: int = 1) -> MapImages:
     """Colour a scene's map layers and draw its lane headings on the global grid, over ``bounds_xy``.
 
     Args:
         layers: the scene's map layers (masks on the global grid, lanes as poses).
         bounds_xy: ``(x_min, y_min, x_max, y_max)`` metres, global frame: the area the images cover
             (parts outside the stored masks are empty, black).
-        lane_thickness_px: ``cv2.line`` thickness in grid pixels for the heading image (the devkit
-            draws 5 raster pixels; more is harmless, the coverage is drawn per sample).
+        lane_thickness_px: ``cv2.line`` thickness in pixels of the images for the heading image
+            (the devkit draws 5 raster pixels; more is harmless, the coverage is drawn per sample).
+        step: the heading image keeps every ``step``-th grid pixel (a raster coarser than the grid
+            needs no finer headings; fewer bytes make its warp cheaper).
 
     Returns:
         :class:`MapImages` on the crop of the grid covering ``bounds_xy``, and every lane's points.
     """
+    if isinstance(step, bool) or not isinstance(step, int) or step < 1:
+        raise CattrajError(f"build_map_images: step must be an integer >= 1, got {step!r}")
     box = _crop_box(layers, bounds_xy)
+    res = float(layers.resolution)
+    origin = (box[0] * res, box[1] * res)
     thickness = max(1, int(lane_thickness_px))
     lanes = _ordered_lanes(layers)
-    static = _static_label(layers, box)
-    code = _lane_code_image(lanes, float(layers.resolution), box, thickness)
+    static = _static_image(layers, box, 1)
+    code_shape = (len(range(box[1], box[3], step)), len(range(box[0], box[2], step)))
+    code = _lane_code_image(lanes, origin, res * step, code_shape, thickness)
     kept = [p for p in lanes if len(p) >= 2]
     if kept:
         points = np.concatenate([p[:, :2] for p in kept])
@@ -190,6 +200,6 @@ def build_map_images(layers: MapLayers, bounds_xy: tuple[float, float, float, fl
         bounds = np.array([[p[:, 0].min(), p[:, 1].min(), p[:, 0].max(), p[:, 1].max()] for p in kept])
     else:
         points, offsets, bounds = np.zeros((0, 2)), np.zeros(1, np.int64), np.zeros((0, 4))
-    return MapImages(origin_px=(box[0], box[1]), resolution=float(layers.resolution), static_label=static,
-                     palette=_palette(), lane_code=code, lane_thickness_px=thickness, lane_points=points, lane_offsets=offsets,
-                     lane_bounds=bounds)
+    return MapImages(origin_xy=origin, static_resolution=res, code_resolution=res * step, step=step,
+                     static_rgb=static, lane_code=code,
+                     lane_thickness_px=thickness, lane_points=points, lane_offsets=offsets, lane_bounds=bounds)

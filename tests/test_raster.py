@@ -304,6 +304,7 @@ def decompose(static: np.ndarray, lanes: np.ndarray, agents: np.ndarray) -> dict
 
 @pytest.fixture(scope="module")
 def devkit_raster(predict_helper):
+    """The devkit's two rasterizers at their defaults (500 px, 0.1 m/px) and their combination."""
     from nuscenes.prediction.input_representation.agents import AgentBoxesWithFadedHistory
     from nuscenes.prediction.input_representation.combinators import Rasterizer as Combinator
     from nuscenes.prediction.input_representation.interface import InputRepresentation
@@ -380,55 +381,80 @@ def _save_pair(folder: Path, name: str, ref: np.ndarray, ours: np.ndarray, bad: 
     return path
 
 
-@pytest.mark.devkit
-def test_parity_with_devkit(parity_scenes, devkit_raster, tmp_path_factory) -> None:
+def _parity_run(spec: RasterSpec, static_r, agent_r, targets: list[tuple[Scene, int]], out_dir: Path,
+                min_agreement: float, check_recombination: bool) -> tuple[str, list[str], dict[str, float]]:
+    """Compare ours with the devkit on ``targets``: (summary, failures, IoU per layer)."""
     from nuscenes.prediction.input_representation.combinators import Rasterizer as Combinator
+    from nuscenes.prediction.input_representation.interface import InputRepresentation
 
-    static_r, agent_r, devkit = devkit_raster
-    ours = Rasterizer(RasterSpec.devkit())
-    out_dir = tmp_path_factory.mktemp("raster_parity")
+    ours = Rasterizer(spec)
+    combine = Combinator().combine
     names = ("drivable_area", "ped_crossing", "walkway", "lane", "agent", "target")
     inter = dict.fromkeys(names, 0)
     union = dict.fromkeys(names, 0)
     failures, agreements = [], []
-    targets = parity_targets(parity_scenes)
-    assert len(targets) >= 24
     for k, (scene, a) in enumerate(targets):
-        inst = scene.instance_tokens[int(scene.ann_instance[a])]
-        samp = scene.sample_tokens[int(scene.ann_sample[a])]
+        s = int(scene.ann_sample[a])
+        inst, samp = scene.instance_tokens[int(scene.ann_instance[a])], scene.sample_tokens[s]
         comp = devkit_components(static_r, agent_r, inst, samp)
-        layers = ours.render_layers(scene, int(scene.ann_sample[a]), a)
-        if k < 2:  # the decomposition is faithful: recombined, the components are the devkit's raster
-            lanes_over = Combinator().combine([comp["static"], comp["lanes"]])
-            assert np.array_equal(Combinator().combine([lanes_over, comp["agents"]]),
-                                  devkit.make_input_representation(inst, samp))
-            assert np.array_equal(layers["image"], ours.render_hwc(scene, int(scene.ann_sample[a]), a))
-        ref = Combinator().combine([Combinator().combine([comp["static"], comp["lanes"]]), comp["agents"]]) \
-            if k >= 2 else devkit.make_input_representation(inst, samp)
+        ref = combine([combine([comp["static"], comp["lanes"]]), comp["agents"]])
+        layers = ours.render_layers(scene, s, a)
+        if check_recombination and k < 2:  # the decomposition is faithful to the devkit's raster
+            devkit = InputRepresentation(static_r, agent_r, Combinator())
+            assert np.array_equal(ref, devkit.make_input_representation(inst, samp))
+            assert np.array_equal(layers["image"], ours.render_hwc(scene, s, a))
+        assert ref.shape == layers["image"].shape
         bad = np.abs(ref.astype(np.int16) - layers["image"].astype(np.int16)).max(axis=-1) > TOLERANCE
-        agreement = 1.0 - float(bad.mean())
-        agreements.append(agreement)
-        theirs, mine = decompose(comp["static"], comp["lanes"], comp["agents"]), \
-            decompose(layers["static"], layers["lanes"], layers["agents"])
+        agreements.append(1.0 - float(bad.mean()))
+        theirs = decompose(comp["static"], comp["lanes"], comp["agents"])
+        mine = decompose(layers["static"], layers["lanes"], layers["agents"])
         for name in names:
             inter[name] += int((theirs[name] & mine[name]).sum())
             union[name] += int((theirs[name] | mine[name]).sum())
-        if agreement < MIN_AGREEMENT:
+        if agreements[-1] < min_agreement or k < 2:  # keep a couple for inspection in any case
             path = _save_pair(out_dir, f"{scene.name}_{a}", ref, layers["image"], bad)
-            failures.append(f"{scene.name} ann {a} ({inst}_{samp}): {agreement:.4f} of pixels agree -> {path}")
+            if agreements[-1] < min_agreement:
+                failures.append(f"{scene.name} ann {a} ({inst}_{samp}): {agreements[-1]:.4f} of pixels agree -> {path}")
     ious = {name: inter[name] / union[name] for name in names if union[name]}
-    summary = (f"{len(targets)} rasters, agreement min {min(agreements):.4f} median {np.median(agreements):.4f}; "
-               f"IoU " + ", ".join(f"{n} {v:.4f}" for n, v in ious.items()))
-    print(summary)
+    summary = (f"{spec.size_px} px: {len(targets)} rasters, agreement min {min(agreements):.4f} median "
+               f"{np.median(agreements):.4f}; IoU " + ", ".join(f"{n} {v:.4f}" for n, v in ious.items()))
     assert set(ious) == set(names), f"some layers never appear: {summary}"
+    return summary, failures, ious
+
+
+@pytest.mark.devkit
+def test_parity_with_devkit(parity_scenes, devkit_raster, tmp_path_factory) -> None:
+    """The acceptance test: at the devkit's size, >= 98 % agreeing pixels per raster, IoU >= 0.97."""
+    static_r, agent_r, _ = devkit_raster
+    targets = parity_targets(parity_scenes)
+    assert len(targets) >= 24
+    out_dir = tmp_path_factory.mktemp("raster_parity")
+    summary, failures, ious = _parity_run(RasterSpec.devkit(), static_r, agent_r, targets, out_dir,
+                                          MIN_AGREEMENT, check_recombination=True)
+    print(summary)
     low = [n for n, v in ious.items() if v < MIN_IOU]
-    if low and not failures:  # save a few for inspection
-        for scene, a in targets[:4]:
-            inst = scene.instance_tokens[int(scene.ann_instance[a])]
-            samp = scene.sample_tokens[int(scene.ann_sample[a])]
-            ref = devkit.make_input_representation(inst, samp)
-            img = ours.render_hwc(scene, int(scene.ann_sample[a]), a)
-            _save_pair(out_dir, f"{scene.name}_{a}", ref, img,
-                       np.abs(ref.astype(np.int16) - img.astype(np.int16)).max(axis=-1) > TOLERANCE)
     assert not failures and not low, (f"{summary}\nlayers below IoU {MIN_IOU}: {low}\n" + "\n".join(failures)
+                                      + f"\nimages (devkit | ours | disagreeing pixels) under {out_dir}")
+
+
+@pytest.mark.devkit
+def test_parity_at_a_coarser_resolution(parity_scenes, devkit_raster, tmp_path_factory) -> None:
+    """250 px over the same window (0.2 m/px, the devkit given ``resolution=0.2``): our coarse path
+    (the map sampled every second grid pixel, as for the 240 px default). The map's edge noise
+    (vertex rounding, +-half a pixel) is a larger share of each layer at this size, so the bounds
+    are lower: >= 95 % agreeing pixels per raster, IoU >= 0.95 (lanes and boxes stay >= 0.97)."""
+    import copy
+
+    from nuscenes.prediction.input_representation.agents import AgentBoxesWithFadedHistory
+
+    static_r = copy.copy(devkit_raster[0])  # shares the loaded maps
+    static_r.resolution = 0.2
+    agent_r = AgentBoxesWithFadedHistory(static_r.helper, resolution=0.2)
+    targets = parity_targets(parity_scenes, per_scene_split=2, per_scene_other=1)
+    out_dir = tmp_path_factory.mktemp("raster_parity_coarse")
+    summary, failures, ious = _parity_run(RasterSpec(size_px=250), static_r, agent_r, targets, out_dir,
+                                          0.95, check_recombination=False)
+    print(summary)
+    low = [n for n, v in ious.items() if v < (0.97 if n in ("lane", "agent", "target") else 0.95)]
+    assert not failures and not low, (f"{summary}\nlayers below their IoU bound: {low}\n" + "\n".join(failures)
                                       + f"\nimages (devkit | ours | disagreeing pixels) under {out_dir}")
