@@ -54,6 +54,14 @@ def rate(fn, samples: int, device: torch.device, seconds: float, warmup: int) ->
     return samples * runs / (time.perf_counter() - start), runs
 
 
+def print_row(what: str, mode: str, prec: str, sps: float | None, runs: int, note: str) -> None:
+    """One table row, printed (and flushed) as soon as it is measured."""
+    if sps is None:
+        print(f"{what:<14} {mode:<8} {prec:<5} {'-':>10} {'-':>5} {'-':>13}  {note}", flush=True)
+    else:
+        print(f"{what:<14} {mode:<8} {prec:<5} {sps:>10.2f} {runs:>5} {sps / PAPER_FPS:>12.4f}x  {note}", flush=True)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--config", default="configs/cat.yaml")
@@ -73,10 +81,11 @@ def main() -> None:
     n_params = sum(p.numel() for p in model.parameters())
     print(f"device: {device_name(device)}; torch {torch.__version__}; config {args.config} "
           f"({n_params / 1e6:.1f} M parameters, K={cfg.model.num_modes}, raster {cfg.raster.size}, "
-          f"N={cfg.data.max_neighbours})")
+          f"N={cfg.data.max_neighbours})", flush=True)
 
-    compiled, compile_note = None, ""
+    compiled, compile_note = None, "--no-compile"
     if not args.no_compile:
+        compile_note = ""
         try:
             compiled = torch.compile(model)
             with torch.inference_mode():
@@ -85,13 +94,14 @@ def main() -> None:
             compiled, compile_note = None, f"{type(err).__name__}: {str(err).splitlines()[0][:120]}"
     precisions = ["fp32"] + (["bf16"] if device.type == "cuda" else [])
 
-    rows = []
+    print(f"\n{'what':<14} {'mode':<8} {'prec':<5} {'samples/s':>10} {'runs':>5} {'vs paper 300':>13}  note",
+          flush=True)
     for bs in args.batch_sizes:
         batch = random_batch(bs, cfg.data.max_neighbours, cfg.raster.size, seed=1).to(device)
         for mode, net in (("eager", model), ("compile", compiled)):
             for prec in precisions:
                 if net is None:
-                    rows.append((f"infer b={bs}", mode, prec, None, 0, compile_note or "skipped"))
+                    print_row(f"infer b={bs}", mode, prec, None, 0, compile_note or "skipped")
                     continue
 
                 def step(net=net, prec=prec) -> None:
@@ -100,7 +110,7 @@ def main() -> None:
                         net(batch)
 
                 sps, runs = rate(step, bs, device, args.seconds, args.warmup)
-                rows.append((f"infer b={bs}", mode, prec, sps, runs, ""))
+                print_row(f"infer b={bs}", mode, prec, sps, runs, "")
         del batch
 
     train_model = build_model(cfg).to(device).train()
@@ -115,14 +125,8 @@ def main() -> None:
         opt.step()
 
     sps, runs = rate(train_step, args.train_batch, device, args.seconds, args.warmup)
-    rows.append((f"train b={args.train_batch}", "eager", "fp32", sps, runs, "fwd + MTP loss + bwd + Nadam"))
+    print_row(f"train b={args.train_batch}", "eager", "fp32", sps, runs, "fwd + MTP loss + bwd + Nadam")
 
-    print(f"\n{'what':<14} {'mode':<8} {'prec':<5} {'samples/s':>10} {'runs':>5} {'vs paper 300':>13}  note")
-    for what, mode, prec, sps, runs, note in rows:
-        if sps is None:
-            print(f"{what:<14} {mode:<8} {prec:<5} {'-':>10} {'-':>5} {'-':>13}  {note}")
-        else:
-            print(f"{what:<14} {mode:<8} {prec:<5} {sps:>10.1f} {runs:>5} {sps / PAPER_FPS:>12.3f}x  {note}")
     print(f"\npaper: > {PAPER_FPS:.0f} FPS on one RTX 2080Ti (i9-9900K), batch size not stated; "
           f"ours above on {device_name(device)}.")
 

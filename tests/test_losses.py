@@ -12,7 +12,7 @@ from cattraj.config import LossConfig
 from cattraj.losses import CoverNetLoss, MTPLoss, build_loss
 from cattraj.losses.covernet import covernet_loss
 from cattraj.losses.mtp import final_point_angles, mtp_loss, select_best_modes
-from cattraj.testing import random_batch
+from cattraj.testing import random_batch, random_output
 
 T = 12
 
@@ -208,8 +208,9 @@ def test_covernet_matches_devkit(seed: int, K: int) -> None:
 
 def test_loss_objects_from_config() -> None:
     batch = random_batch(8, 3, 0, seed=1)
-    out = PredictionOutput(trajectories=torch.randn(8, 5, T, 2) * 5, probabilities=torch.full((8, 5), 0.2),
-                           logits=torch.zeros(8, 5))
+    out = random_output(8, 5, seed=2)
+    assert out.trajectories.shape == (8, 5, T, 2) and torch.allclose(out.probabilities.sum(1), torch.ones(8))
+    out.logits = torch.zeros(8, 5)  # uniform: the CoverNet loss is then log K whatever the label
     mtp = build_loss(LossConfig(name="mtp", seed=3))
     assert isinstance(mtp, MTPLoss) and mtp.mode_selection == "angle"
     assert torch.equal(mtp(out, batch).loss, MTPLoss(seed=3)(out, batch).loss)
