@@ -1,6 +1,7 @@
 """Time ``cattraj replay`` at ``--rate 0`` against computing the same predictions without it.
 
-For each model, in one run, on the same log:
+For each model, in one run, on the same log (models are loaded as ``cattraj replay --model``
+loads them, with ``load_predictor``):
 
 * ``replay+rrd``: the replay engine (log streamed sample by sample, inputs from the log so far,
   clock, scoring) writing a Rerun recording (the viewer sink) to a temporary ``.rrd``;
@@ -10,9 +11,10 @@ For each model, in one run, on the same log:
   scoring and logging). The replay's predictions are checked to equal these.
 
 Prints wall and CPU seconds, samples/s, targets/s, the real-time factor (recorded seconds per wall
-second, from wall and from CPU time) and each row's ratio to the reference. Models: the constant-velocity baseline,
-and the paper's model built from a config (``cattraj.models.registry.build_model``, random
-weights: speed only) at the config's raster size.
+second, from wall and from CPU time) and each row's ratio to the reference. Models: the
+constant-velocity baseline, and the paper's model built from a config
+(``cattraj.models.registry.build_model``, random weights: speed only) at the config's raster size,
+saved as a checkpoint; or trained checkpoints with ``--checkpoint``.
 
 Usage: ``.venv/bin/python benchmarks/replay.py [--log LOG.mcap] [--config configs/cat_small.yaml]
 [--config configs/cat.yaml] [--targets moving] [--end 19.5] [--threads 1]``
@@ -33,38 +35,29 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
-from cattraj.batch import Batch, PredictionOutput  # noqa: E402
 from cattraj.logformat import read_scene  # noqa: E402
 from cattraj.metrics.submission import global_predictions  # noqa: E402
 from cattraj.predictors.base import load_predictor  # noqa: E402
-from cattraj.samples import SampleBuilder, SampleConfig  # noqa: E402
+from cattraj.samples import SampleBuilder  # noqa: E402
 from replay.batching import predictor_sample_config  # noqa: E402
 from replay.engine import ReplayEngine, ReplayOptions  # noqa: E402
 from replay.targeting import TargetPlan  # noqa: E402
 
 
-class ModelPredictor:
-    """A model built from a config, as a predictor (random weights; for timing only)."""
+def checkpoint_of(config_path: Path, out: Path) -> Path:
+    """A ``cattraj train``-format checkpoint of a config's model with random (seeded) weights, so
+    the model loads through the same path as a trained one (``load_predictor(PATH.pt)``)."""
+    from cattraj.config import load_config
+    from cattraj.models.registry import build_model
+    from cattraj.training.checkpoint import make_checkpoint, save_checkpoint
+    from cattraj.training.data import raster_spec_for, sample_config_for
 
-    def __init__(self, config_path: Path, device: torch.device) -> None:
-        from cattraj.config import load_config
-        from cattraj.models.registry import build_model
-        from cattraj.raster import RasterSpec
-
-        cfg = load_config(config_path)
-        self.name = cfg.name
-        self.device = device
-        torch.manual_seed(0)
-        self.model = build_model(cfg).to(device).eval()
-        self.needs_raster = bool(cfg.model.map.enabled)
-        r = cfg.raster
-        self.sample_config = SampleConfig(
-            max_neighbours=cfg.data.max_neighbours, radius=cfg.data.neighbour_radius,
-            raster_spec=RasterSpec(size_px=r.size, meters_ahead=r.ahead, meters_behind=r.behind,
-                                   meters_left=r.left, meters_right=r.right))
-
-    def predict(self, batch: Batch) -> PredictionOutput:
-        return self.model(batch.to(self.device))
+    cfg = load_config(config_path)
+    torch.manual_seed(0)
+    model = build_model(cfg)
+    ckpt = make_checkpoint(cfg, model.state_dict(), raster_spec_for(cfg), sample_config_for(cfg),
+                           {"epoch": 0, "step": 0}, {})
+    return save_checkpoint(ckpt, out / f"{cfg.name}.pt")
 
 
 @dataclass
@@ -136,7 +129,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--log", type=Path, help="a cattraj .mcap log (default: a synthetic scene)")
     ap.add_argument("--config", type=Path, action="append", default=None,
-                    help="model config(s) to time besides cv (default: configs/cat_small.yaml)")
+                    help="model config(s) to time besides cv, random weights (default: configs/cat_small.yaml)")
+    ap.add_argument("--checkpoint", type=Path, action="append", default=[],
+                    help="trained checkpoint(s) (cattraj train's .pt) to time as well")
     ap.add_argument("--targets", default="moving", choices=("moving", "all", "split"))
     ap.add_argument("--end", type=float, default=None, help="replay only the first END seconds")
     ap.add_argument("--threads", type=int, default=1, help="torch CPU threads")
@@ -147,7 +142,8 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmpdir:
         tmp = Path(tmpdir)
         log = args.log or synthetic_log(tmp)
-        predictors = [load_predictor("cv")] + [ModelPredictor(c, torch.device("cpu")) for c in configs]
+        ckpts = [checkpoint_of(c, tmp) for c in configs] + list(args.checkpoint)
+        predictors = [load_predictor("cv")] + [load_predictor(str(c), "cpu") for c in ckpts]
         rows: list[Row] = []
         checks: list[str] = []
         for pred in predictors:

@@ -20,8 +20,8 @@ from cattraj.predictors.base import load_predictor
 from cattraj.targets import select_targets
 from replay.clock import ReplayClock
 from replay.engine import ReplayEngine, ReplayOptions
-from replay_helpers import (AttentionPredictor, FuturePeekingPredictor, RasterPredictor, cut_scene, road_scene,
-                            rerun_cli, rows_per_entity, write_log)
+from replay_helpers import (AttentionPredictor, FuturePeekingPredictor, RasterPredictor, cut_scene,
+                            random_checkpoint, rerun_cli, road_scene, rows_per_entity, write_log)
 from viz import layout
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -450,3 +450,34 @@ def test_a_synthetic_scene_replays_headless_to_a_verified_recording(synth_logs, 
     rerun_cli(["rrd", "verify", str(out)], tmp_path / "home", check=True)
     written = json.loads((tmp_path / "m" / "metrics.json").read_text())
     assert written["num_samples"] == len(scene.prediction_tokens)
+
+
+def test_a_checkpoint_replays_with_rasters_and_attention_as_eval_scores_it(road_log, tmp_path, capsys):
+    """The paper's architecture (cat_small config, random weights) from a checkpoint file: the
+    replay records its rasters and its attention, and scores it exactly as ``cattraj eval`` does."""
+    from cattraj.evaluation import evaluate_logs
+
+    torch.set_num_threads(1)
+    ckpt = random_checkpoint(ROOT / "configs" / "cat_small.yaml", tmp_path / "cat_small.pt")
+    out = tmp_path / "cat.rrd"
+    code, err = cli(["replay", str(road_log), "--model", str(ckpt), "--rate", "0", "--device", "cpu",
+                     "--targets", "moving", "--save", str(out), "--end", "4"], capsys)
+    assert code == 0, err
+    rows = rows_per_entity(out)
+    preds = [p for p in rows if p.endswith("/pred")]
+    assert preds
+    for p in preds:
+        tok = p.split("/")[3]
+        assert rows[layout.raster_path(tok)] == rows[p]
+        assert rows[layout.attention_bar_path(tok, "distance")] == rows[p]
+        assert rows[layout.attention_class_path(tok, "area")] == rows[p]
+    predictor = load_predictor(str(ckpt))
+    res = replay(road_log, predictor, mode="moving")
+    ref = evaluate_logs(road_log.parent, predictor, targets="moving")
+    assert len(res.records) == len(ref.report.samples)
+    for k, v in ref.report.metrics.items():
+        assert res.summary.metrics[k] == pytest.approx(v, rel=1e-12, abs=1e-12), k
+    got = predictions(res)
+    s = ref.report.samples
+    for inst, samp, traj in zip(s.instance_tokens, s.sample_tokens, ref.trajectories):
+        np.testing.assert_array_equal(got[(inst, samp)][0], traj)
