@@ -35,9 +35,8 @@ def default_blueprint(target_tokens: Sequence[str], with_attention: bool) -> rrb
     world = rrb.Spatial3DView(
         origin=layout.WORLD, name="world",
         contents=["$origin/**"],
-        eye_controls=rrb.EyeControls3D(kind=rrb.components.Eye3DKind.Orbital,
-                                       tracking_entity=layout.EGO,
-                                       eye_up=[0.0, 1.0, 0.0]),
+        # follow the ego; the up axis comes from the world's ViewCoordinates (z up)
+        eye_controls=rrb.EyeControls3D(kind=rrb.components.Eye3DKind.Orbital, tracking_entity=layout.EGO),
     )
     tabs = [target_tab(t, with_attention) for t in list(target_tokens)[:MAX_TARGET_TABS]]
     if not tabs:
