@@ -124,6 +124,15 @@ def test_cli_refusals_exit_2(small_logs: Path, tmp_path: Path, monkeypatch, caps
     assert not (tmp_path / "run").exists()  # nothing written for refused input
 
 
+def test_untrainable_config_is_refused(small_logs: Path, tmp_path: Path) -> None:
+    from cattraj.training.trainer import train
+
+    cv = load_config(Path(__file__).resolve().parents[1] / "configs" / "baselines" / "cv.yaml")
+    with pytest.raises(CattrajError, match="has no parameters to train"):
+        train(_opts(tmp_path / "cv", small_logs, config=cv))
+    assert not (tmp_path / "cv").exists()
+
+
 def test_loss_decreases_on_fixed_batch(sets) -> None:
     from cattraj.losses import build_loss
     from cattraj.models.registry import build_model
@@ -165,8 +174,10 @@ def test_same_seed_same_weights(sets, small_logs: Path, tmp_path: Path) -> None:
 
     train_set, _ = sets
     runs = {}
-    for name, seed in (("a", 5), ("b", 5), ("c", 6)):
-        res = train(_opts(tmp_path / name, small_logs, seed=seed, max_steps=3, val_split=None), train_set=train_set)
+    # "b" loads with 2 DataLoader workers: the same batches in the same order as in process.
+    for name, seed, workers in (("a", 5, 0), ("b", 5, 2), ("c", 6, 0)):
+        res = train(_opts(tmp_path / name, small_logs, seed=seed, max_steps=3, val_split=None, workers=workers),
+                    train_set=train_set)
         assert res.step == 3 and not (tmp_path / name / "best.pt").exists()  # no validation, no best
         runs[name] = _state(res.model)
     assert state_dicts_equal(runs["a"], runs["b"])
@@ -224,14 +235,20 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def test_ddp_gloo_two_processes(small_logs: Path, tmp_path: Path) -> None:
+def test_ddp_gloo_two_processes(sets, small_logs: Path, tmp_path: Path) -> None:
     import torch.multiprocessing as mp
 
     from cattraj.training.checkpoint import load_checkpoint
+    from cattraj.training.data import TargetSet
 
+    train_set, val_set = sets
+    val7 = TargetSet(val_set.dataset, 7, with_truth=True)  # odd: the second rank's shard is padded
+    for i in range(7):
+        val7[i]  # warm the shared raster cache: the ranks then only read it
     run, dump = tmp_path / "run", tmp_path / "dump"
     dump.mkdir()
-    mp.spawn(ddp_worker, args=(2, _free_port(), str(small_logs), str(run), str(dump)), nprocs=2, join=True)
+    mp.spawn(ddp_worker, args=(2, _free_port(), str(small_logs), str(run), str(dump), train_set, val7),
+             nprocs=2, join=True)
     r0, r1 = torch.load(dump / "rank0.pt", weights_only=True), torch.load(dump / "rank1.pt", weights_only=True)
     assert r0["step"] == r1["step"] == 3
     params0 = {k: v for k, v in r0["state"].items() if "running_" not in k and "num_batches" not in k}

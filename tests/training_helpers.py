@@ -61,10 +61,12 @@ def target_sets(logs: Path, config: ExperimentConfig, cache: Path, train_limit: 
             open_targets(logs, "split", "mini_val", sc, cache, val_limit, with_truth=True))
 
 
-def ddp_worker(rank: int, world: int, port: int, logs: str, out: str, dump: str) -> None:
+def ddp_worker(rank: int, world: int, port: int, logs: str, out: str, dump: str, train_set: Any,
+               val_set: Any) -> None:
     """One rank of the gloo DDP test (``torch.multiprocessing.spawn`` target).
 
-    Trains the tiny config for 3 steps and saves this rank's final state dict to ``dump/rank{r}.pt``.
+    Trains the tiny config (batch 4 per rank) for 3 steps on the given (pickled, indexed) target
+    sets and saves this rank's final state dict to ``dump/rank{r}.pt``.
     Rank 1 records every file it opens for writing, creates or renames under ``out`` into
     ``dump/rank1_writes.txt`` (rank 0 is the only one allowed to write there).
     """
@@ -101,7 +103,8 @@ def ddp_worker(rank: int, world: int, port: int, logs: str, out: str, dump: str)
 
     result = train(TrainOptions(config=tiny_config(**{"train__batch_size": 4}), data=logs, train_split="mini_train",
                                 val_split="mini_val", out=out, device="cpu", max_steps=3, train_limit=24,
-                                val_limit=7, raster_cache=None, progress=False, quiet=True))
+                                val_limit=7, raster_cache=None, progress=False, quiet=True),
+                   train_set=train_set, val_set=val_set)
     if rank != 0:
         import builtins as b
 

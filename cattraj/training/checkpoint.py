@@ -130,7 +130,8 @@ def load_checkpoint(path: Path | str, map_location: torch.device | str = "cpu") 
         ckpt = torch.load(path, map_location=map_location, weights_only=True)
     except Exception as err:  # torch raises UnpicklingError, RuntimeError, EOFError, ... for foreign files
         lines = [ln.strip() for ln in str(err).strip().splitlines() if ln.strip()] or [type(err).__name__]
-        first = next((ln for ln in lines if "Unsupported" in ln or "WeightsUnpickler" in ln), lines[0])
+        first = next((ln for ln in lines if "Unsupported" in ln),
+                     next((ln for ln in lines if "WeightsUnpickler" in ln), lines[0])).split(". Please use")[0]
         raise CattrajError(f"checkpoint {path}: not a readable cattraj checkpoint, or it holds objects other "
                            f"than tensors and plain data (refused, nothing of it was run): {first}") from None
     if not isinstance(ckpt, dict) or ckpt.get("format") != CHECKPOINT_FORMAT:

@@ -22,7 +22,8 @@ uses bf16 autocast and channels-last memory and is seeded, not bit-reproducible.
 
 DDP: under ``torchrun`` each process trains on its shard of every epoch (``batch_size`` per
 process, so the global batch is ``batch_size x processes``); DDP averages the gradients, so all
-ranks hold the same weights; only rank 0 logs and writes files.
+ranks hold the same weights; only rank 0 logs and writes the run's files. The raster cache is
+data, not results: whichever process renders a raster first stores it (atomically), whatever its rank.
 """
 
 from __future__ import annotations
@@ -206,6 +207,7 @@ class _Run:
         self.seed, self.batch_size, self.epochs = tc.seed, tc.batch_size, tc.epochs
         self.deterministic = set_deterministic(ctx.device)
         seed_everything(self.seed)
+        self._build()  # before the data: a config that cannot train fails fast
         self.sample_config = sample_config_for(self.config)
         self.raster_spec = raster_spec_for(self.config)
         cache = self.run_dir / RASTER_CACHE if opts.raster_cache == "run" else opts.raster_cache
@@ -271,7 +273,6 @@ class _Run:
 
     def run(self) -> TrainResult:
         ctx, opts = self.ctx, self.opts
-        self._build()
         workers = self.config.train.num_workers
         sampler = EpochSampler(self.train_set, ctx.world_size, ctx.rank, shuffle=True, seed=self.seed)
         loader = make_loader(self.train_set, sampler, self.batch_size, workers, self.seed, ctx.device,
