@@ -318,24 +318,19 @@ def _short_list(names: list[str], limit: int = 20) -> str:
 class _SceneBuf:
     """Per-scene accumulation while the big tables stream by: compact columns, interned tokens.
 
-    About 250 bytes per annotation (a tuple of dicts would take ~1 kB): ``tok``/``prev``/``nxt``
-    share interned strings, the 10 numbers (translation, size, rotation) are packed doubles.
+    About 250 bytes per annotation (a tuple of dicts would take ~1 kB): token, prev and next share
+    interned strings, the 10 numbers (translation, size, rotation) are packed doubles, the 4
+    integers (sample position, instance-table index, lidar and radar points) packed ints.
     """
 
-    __slots__ = ("samples", "tok", "samp", "inst", "num", "prev", "nxt", "vis", "attrs", "nl", "nr")
+    __slots__ = ("samples", "strs", "ints", "num", "meta")
 
     def __init__(self) -> None:
         self.samples: list[tuple[int, int, str]] = []  # (timestamp, table index, token), table order
-        self.tok: list[str] = []
-        self.samp = array("i")  # index into self.samples
-        self.inst = array("i")  # index into the instance table
+        self.strs: list[str] = []  # 3 per annotation: token, prev, next
+        self.ints = array("q")  # 4 per annotation: position in samples, instance index, lidar, radar
         self.num = array("d")  # 10 per annotation: translation (3), size (3), rotation (4)
-        self.prev: list[str] = []
-        self.nxt: list[str] = []
-        self.vis: list[str] = []
-        self.attrs: list[tuple[str, ...]] = []
-        self.nl = array("i")
-        self.nr = array("i")
+        self.meta: list = []  # 2 per annotation: visibility token, attribute names
 
 
 def read_scenes(dataroot: Path, version: str, scene_names: list[str] | None = None) -> list[ScenePayload]:
@@ -483,9 +478,17 @@ def read_scenes(dataroot: Path, version: str, scene_names: list[str] | None = No
                 if type(a) is not str or a not in attributes:
                     raise _dangling(T, rec, "attribute_tokens", a, "attribute")
             attrs = attr_names[key] = tuple(attributes[a] for a in attr_toks)
-        trans = _vec(rec, T, "translation", 3, i)
-        size = _vec(rec, T, "size", 3, i)
-        rot = _vec(rec, T, "rotation", 4, i)
+        trans, size, rot = g("translation"), g("size"), g("rotation")
+        # One C-level check for the 10 numbers; _vec names the field when it fails.
+        if (type(trans) is list and type(size) is list and type(rot) is list and len(trans) == 3
+                and len(size) == 3 and len(rot) == 4):
+            nums = trans + size + rot
+            if not (set(map(type, nums)) <= _NUM_TYPES and math.isfinite(sum(nums))):
+                nums = [*_vec(rec, T, "translation", 3, i), *_vec(rec, T, "size", 3, i),
+                        *_vec(rec, T, "rotation", 4, i)]
+        else:
+            nums = [*_vec(rec, T, "translation", 3, i), *_vec(rec, T, "size", 3, i),
+                    *_vec(rec, T, "rotation", 4, i)]
         prev, nxt = g("prev") or "", g("next") or ""
         if type(prev) is not str or type(nxt) is not str:
             prev, nxt = _str_field(rec, T, "prev", i), _str_field(rec, T, "next", i)
@@ -494,18 +497,10 @@ def read_scenes(dataroot: Path, version: str, scene_names: list[str] | None = No
             nl, nr = _int_field(rec, T, "num_lidar_pts", i), _int_field(rec, T, "num_radar_pts", i)
         buf = bufs.get(ss[0])
         if buf is not None:
-            buf.tok.append(intern(tok))
-            buf.samp.append(ss[1])
-            buf.inst.append(ii[0])
-            buf.num.extend(trans)
-            buf.num.extend(size)
-            buf.num.extend(rot)
-            buf.prev.append(intern(prev))
-            buf.nxt.append(intern(nxt))
-            buf.vis.append(vis)
-            buf.attrs.append(attrs)
-            buf.nl.append(nl)
-            buf.nr.append(nr)
+            buf.strs.extend((intern(tok), intern(prev), intern(nxt)))
+            buf.ints.extend((ss[1], ii[0], nl, nr))
+            buf.num.extend(nums)
+            buf.meta.extend((vis, attrs))
 
     pred = _read_prediction_scenes(dataroot)
     inst_tokens = list(instances)
@@ -550,28 +545,29 @@ def _build_payload(dataroot: Path, version: str, scene_rec: dict, location: str,
                                f"{LIDAR_CHANNEL} key frame (needed for the ego pose)")
         ego_t[k], ego_r[k] = ego_poses[ego_tok]
 
-    n = len(buf.tok)
-    ann_sample = rank[np.array(buf.samp, dtype=np.int64)] if n else np.zeros(0, dtype=np.int64)
+    n = len(buf.strs) // 3
+    ints = np.array(buf.ints, dtype=np.int64).reshape(n, 4)
+    ann_sample = rank[ints[:, 0]] if n else np.zeros(0, dtype=np.int64)
     perm = np.argsort(ann_sample, kind="stable")  # by sample; table order within a sample
-    tokens = tuple(buf.tok[j] for j in perm)
+    tokens = tuple(buf.strs[3 * j] for j in perm)
     ann_index = {t: k for k, t in enumerate(tokens)}
     if len(ann_index) != n:
         raise CattrajError(f"sample_annotation.json: a token of scene {name} appears twice")
-    inst_tab = np.array(buf.inst, dtype=np.int64)[perm]
+    inst_tab = ints[perm, 1]
     uniq = np.unique(inst_tab)  # instance-table order
     num = np.array(buf.num, dtype=np.float64).reshape(n, 10)[perm]
 
-    def links(column: list[str], field: str) -> np.ndarray:
+    def links(offset: int, field: str) -> np.ndarray:
         out = np.empty(n, dtype=np.int32)
         for k, j in enumerate(perm):
-            tok = column[j]
+            tok = buf.strs[3 * j + offset]
             if not tok:
                 out[k] = -1
                 continue
             idx = ann_index.get(tok)
             if idx is None:
-                raise CattrajError(f"sample_annotation.json: record {buf.tok[j]} field '{field}' refers to "
-                                   f"token {tok!r}, which is not an annotation of scene {name}")
+                raise CattrajError(f"sample_annotation.json: record {buf.strs[3 * j]} field '{field}' refers "
+                                   f"to token {tok!r}, which is not an annotation of scene {name}")
             out[k] = idx
         return out
 
@@ -597,11 +593,11 @@ def _build_payload(dataroot: Path, version: str, scene_rec: dict, location: str,
         ann_translation=np.ascontiguousarray(num[:, 0:3]),
         ann_size=np.ascontiguousarray(num[:, 3:6]),
         ann_rotation=np.ascontiguousarray(num[:, 6:10]),
-        ann_prev=links(buf.prev, "prev"),
-        ann_next=links(buf.nxt, "next"),
-        ann_visibility=tuple(buf.vis[j] for j in perm),
-        ann_attributes=tuple(buf.attrs[j] for j in perm),
-        ann_num_lidar_pts=np.array(buf.nl, dtype=np.int32)[perm],
-        ann_num_radar_pts=np.array(buf.nr, dtype=np.int32)[perm],
+        ann_prev=links(1, "prev"),
+        ann_next=links(2, "next"),
+        ann_visibility=tuple(buf.meta[2 * j] for j in perm),
+        ann_attributes=tuple(buf.meta[2 * j + 1] for j in perm),
+        ann_num_lidar_pts=ints[perm, 2].astype(np.int32),
+        ann_num_radar_pts=ints[perm, 3].astype(np.int32),
         prediction_tokens=tuple(pred),
     )
