@@ -209,48 +209,30 @@ class Rasterizer:
         return self._lane_canvas, self._agent_canvas
 
     def _lane_lines(self, maps: MapImages, x: float, y: float,
-                    to_window: np.ndarray) -> tuple[list[np.ndarray], tuple[int, int, int, int]]:
-        """The lanes near the target as int32 canvas polylines, snapped like the devkit's ``int``,
-        and the canvas box ``(u0, v0, u1, v1)`` they may touch.
-
-        Only segments with an end within reach of the output window are kept (lane points are about
-        1 m apart; consecutive kept segments of a lane form one polyline, which cv2 draws exactly as
-        the devkit's separate segments).
-        """
+                    yaw: float) -> tuple[list[np.ndarray], tuple[int, int, int, int]]:
+        """The lane pieces that meet the target's window as int32 canvas polylines, snapped like the
+        devkit's ``int``, and the canvas box ``(u0, v0, u1, v1)`` they may touch. (A polyline is drawn
+        exactly as the devkit's separate segments: the same thick lines, the same round caps.)"""
         geom = self.geometry
-        reach = geom.window_radius_m() + 2.0
-        near = maps.lanes_near(x - reach, y - reach, x + reach, y + reach)
+        margin = (DEVKIT_LANE_THICKNESS_PX + 2) * geom.resolution
+        near = np.flatnonzero(geom.in_window(maps.piece_centres, maps.piece_radii + margin, x, y, yaw))
         if len(near) == 0:
             return [], (0, 0, 0, 0)
-        off = maps.lane_offsets
-        starts, stops = off[near], off[near + 1]
-        lengths = stops - starts
-        idx = np.repeat(starts - np.cumsum(lengths) + lengths, lengths) + np.arange(int(lengths.sum()))
-        lane_of = np.repeat(np.arange(len(near)), lengths)
-        pts = maps.lane_points[idx]
+        off = maps.piece_offsets
+        starts, lengths = off[near], off[near + 1] - off[near]
+        ends = np.cumsum(lengths)
+        idx = np.repeat(starts - ends + lengths, lengths) + np.arange(int(ends[-1]))
+        pts = maps.piece_points[idx]
         centre = float(int(geom.canvas_px / 2))  # the devkit's agent_pixels
-        cols = np.trunc(centre + (pts[:, 0] - x) / geom.resolution)
-        rows = np.trunc(centre + (-(pts[:, 1] - y) / geom.resolution))
-        wc = to_window[0, 0] * cols + to_window[0, 1] * rows + to_window[0, 2]
-        wr = to_window[1, 0] * cols + to_window[1, 1] * rows + to_window[1, 2]
-        margin = DEVKIT_LANE_THICKNESS_PX + 2 + 1.5 / geom.resolution
-        size = geom.size_px
-        inside = (wc >= -margin) & (wc <= size + margin) & (wr >= -margin) & (wr <= size + margin)
-        seg = (lane_of[1:] == lane_of[:-1]) & (inside[1:] | inside[:-1])
-        if not seg.any():
-            return [], (0, 0, 0, 0)
-        canvas_pts = np.stack([cols, rows], axis=1).astype(np.int32)
-        # Runs of kept segments: a run of segments s .. e-1 covers points s .. e.
-        edges = np.diff(np.concatenate([[0], seg.astype(np.int8), [0]]))
-        run_starts, run_ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
-        used = np.zeros(len(pts), dtype=bool)
-        used[:-1] |= seg
-        used[1:] |= seg
-        n = geom.canvas_px
-        pad = DEVKIT_LANE_THICKNESS_PX
-        u0, v0 = (int(np.clip(v, 0, n)) for v in canvas_pts[used].min(axis=0) - pad)
-        u1, v1 = (int(np.clip(v, 0, n)) for v in canvas_pts[used].max(axis=0) + pad + 1)
-        return [canvas_pts[a:b + 1] for a, b in zip(run_starts.tolist(), run_ends.tolist())], (u0, v0, u1, v1)
+        canvas_pts = np.empty(pts.shape, dtype=np.int32)
+        canvas_pts[:, 0] = np.trunc(centre + (pts[:, 0] - x) / geom.resolution)
+        canvas_pts[:, 1] = np.trunc(centre + (-(pts[:, 1] - y) / geom.resolution))
+        n, pad = geom.canvas_px, DEVKIT_LANE_THICKNESS_PX
+        (u0, v0), (u1, v1) = canvas_pts.min(axis=0).tolist(), canvas_pts.max(axis=0).tolist()
+        box = (min(max(u0 - pad, 0), n), min(max(v0 - pad, 0), n),
+               min(max(u1 + pad + 1, 0), n), min(max(v1 + pad + 1, 0), n))
+        bounds = [0] + ends.tolist()
+        return [canvas_pts[a:b] for a, b in zip(bounds[:-1], bounds[1:])], box
 
     def _render_into(self, out: np.ndarray, entry: _SceneEntry, scene: Scene, boxes: SampleBoxes,
                      target_ann: int, layers: dict[str, np.ndarray] | None = None) -> None:
@@ -261,7 +243,7 @@ class Rasterizer:
         yaw = float(entry.yaw[target_ann])
         inverse = cv2.WARP_INVERSE_MAP
         lane_canvas, agent_canvas = self._canvases()
-        to_window = geom.canvas_to_output(np.float64(yaw))
+        to_window = geom.canvas_to_output(yaw)
         # Polygon layers: nearest samples of the coloured global grid.
         m_static = geom.static_to_grid(x, y, yaw, maps.static_resolution, maps.origin_xy)
         cv2.warpAffine(maps.static_rgb, m_static, size, dst=out, flags=cv2.INTER_NEAREST | inverse,
@@ -272,7 +254,7 @@ class Rasterizer:
             layers["agents"] = np.zeros_like(out)
         # Lanes: the devkit's lines on its canvas (coverage only), warped with bilinear interpolation
         # as it rotates its canvas, times the colour of the lane heading under each pixel.
-        lines, (u0, v0, u1, v1) = self._lane_lines(maps, x, y, to_window)
+        lines, (u0, v0, u1, v1) = self._lane_lines(maps, x, y, yaw)
         if lines:
             cv2.polylines(lane_canvas, lines, False, 255, DEVKIT_LANE_THICKNESS_PX, cv2.LINE_8)
             cov = cv2.warpAffine(lane_canvas, to_window, size, flags=cv2.INTER_LINEAR,
@@ -290,7 +272,7 @@ class Rasterizer:
                     layers["lanes"] = lanes
         # Agents: the devkit's boxes on its canvas, warped into (the touched part of) the window.
         drawn = draw_boxes(agent_canvas, boxes, geom, int(scene.ann_instance[target_ann]),
-                           np.array([x, y]), to_window)
+                           np.array([x, y]), yaw, to_window)
         if drawn is not None:
             (c0, r0, c1, r1), (u0, v0, u1, v1) = drawn
             part = to_window.copy()

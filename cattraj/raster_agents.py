@@ -43,6 +43,7 @@ class SampleBoxes:
         corner_terms: ``(n, 4)`` float32, the target-independent products of ``cv2.boxPoints`` at the
             raster's resolution: ``sin*0.5*width, cos*0.5*length, cos*0.5*width, sin*0.5*length``
             (pixels), with ``angle = -yaw``.
+        radius: ``(n,)`` half-diagonal of each box, metres.
     """
 
     ann: np.ndarray
@@ -53,6 +54,7 @@ class SampleBoxes:
     colour_other: tuple[tuple[int, int, int], ...]
     colour_target: tuple[tuple[int, int, int], ...]
     corner_terms: np.ndarray
+    radius: np.ndarray
 
     def __len__(self) -> int:
         return len(self.ann)
@@ -107,19 +109,24 @@ def sample_boxes(scene: Scene, sample_index: int, history_seconds: float, resolu
     return SampleBoxes(
         ann=anns, instance=scene.ann_instance[anns].astype(np.int64) if len(anns) else np.zeros(0, np.int64),
         xy=scene.ann_translation[anns, :2] if len(anns) else np.zeros((0, 2)), yaw=yaw, size_wl=size_wl,
-        colour_other=tuple(other), colour_target=tuple(target), corner_terms=terms.reshape(-1, 4))
+        colour_other=tuple(other), colour_target=tuple(target), corner_terms=terms.reshape(-1, 4),
+        radius=np.hypot(size_wl[:, 0], size_wl[:, 1]) / 2)
 
 
-def canvas_corners(boxes: SampleBoxes, geom: WindowGeometry, target_xy: np.ndarray) -> np.ndarray:
-    """``(n, 4, 2)`` float64: the devkit's integer box corners on the target's canvas (``u``, ``v``).
+def canvas_corners(boxes: SampleBoxes, geom: WindowGeometry, target_xy: np.ndarray,
+                   which: np.ndarray | None = None) -> np.ndarray:
+    """``(n, 4, 2)`` float64: the devkit's integer box corners on the target's canvas (``u``, ``v``),
+    for all boxes or those indexed by ``which``.
 
     Emulates ``cv2.boxPoints`` in float32 (the same operations in the same order) on the ``int``
     snapped centre, then truncates like ``np.intp``.
     """
     res, half = geom.resolution, geom.half
-    col = np.trunc(half + (boxes.xy[:, 0] - target_xy[0]) / res).astype(np.float32)
-    row = np.trunc(half + (-(boxes.xy[:, 1] - target_xy[1]) / res)).astype(np.float32)
-    aw, bl, bw, al = boxes.corner_terms.T
+    xy = boxes.xy if which is None else boxes.xy[which]
+    terms = boxes.corner_terms if which is None else boxes.corner_terms[which]
+    col = np.trunc(half + (xy[:, 0] - target_xy[0]) / res).astype(np.float32)
+    row = np.trunc(half + (-(xy[:, 1] - target_xy[1]) / res)).astype(np.float32)
+    aw, bl, bw, al = terms.T
     two = np.float32(2)
     pts = np.empty((len(col), 4, 2), dtype=np.float32)
     pts[:, 0, 0] = col - aw - bl
@@ -134,11 +141,12 @@ def canvas_corners(boxes: SampleBoxes, geom: WindowGeometry, target_xy: np.ndarr
 
 
 def draw_boxes(canvas: np.ndarray, boxes: SampleBoxes, geom: WindowGeometry, target_instance: int,
-               target_xy: np.ndarray, to_window: np.ndarray) -> tuple[tuple[int, int, int, int], tuple[int, int, int, int]] | None:
+               target_xy: np.ndarray, target_yaw: float,
+               to_window: np.ndarray) -> tuple[tuple[int, int, int, int], tuple[int, int, int, int]] | None:
     """Fill the sample's boxes for one target into ``canvas`` (``(N, N, 3)`` uint8, all zero).
 
     The target instance's boxes are red (faded), the others by category; later boxes cover earlier
-    ones. Only boxes that reach the output window are drawn. ``to_window`` is the ``(2, 3)``
+    ones. Only boxes that may reach the output window are drawn. ``to_window`` is the ``(2, 3)``
     canvas -> window map (:meth:`WindowGeometry.canvas_to_output`).
 
     Returns:
@@ -148,28 +156,27 @@ def draw_boxes(canvas: np.ndarray, boxes: SampleBoxes, geom: WindowGeometry, tar
     """
     if len(boxes) == 0:
         return None
-    corners = canvas_corners(boxes, geom, target_xy)
-    n = geom.canvas_px
-    m = to_window
-    out = corners @ m[:, :2].T + m[:, 2]
-    size = geom.size_px
-    lo_out, hi_out = out.min(axis=1), out.max(axis=1)
-    lo_can, hi_can = corners.min(axis=1), corners.max(axis=1)
-    visible = np.flatnonzero(np.all(hi_out >= -2, axis=1) & np.all(lo_out <= size + 1, axis=1) &
-                             np.all(hi_can >= -1, axis=1) & np.all(lo_can <= n, axis=1))
-    if len(visible) == 0:
+    # Boxes near the window (2 px of slack for the snapping), in drawing order.
+    which = np.flatnonzero(geom.in_window(boxes.xy, boxes.radius + 2 * geom.resolution,
+                                          float(target_xy[0]), float(target_xy[1]), target_yaw))
+    if len(which) == 0:
         return None
-    is_target = boxes.instance == target_instance
+    corners = canvas_corners(boxes, geom, target_xy, which)
+    n, size = geom.canvas_px, geom.size_px
     pts = corners.astype(np.int32)
-    for k in visible.tolist():
-        colour = boxes.colour_target[k] if is_target[k] else boxes.colour_other[k]
-        cv2.fillPoly(canvas, [pts[k]], colour)
-    lo = np.floor(lo_out[visible].min(axis=0)) - 2
-    hi = np.ceil(hi_out[visible].max(axis=0)) + 3
+    is_target = (boxes.instance[which] == target_instance).tolist()
+    for k, p, t in zip(which.tolist(), pts, is_target):
+        cv2.fillPoly(canvas, [p], boxes.colour_target[k] if t else boxes.colour_other[k])
+    flat = corners.reshape(-1, 2)
+    lo_can, hi_can = flat.min(axis=0), flat.max(axis=0)
+    # The window box of the canvas box's image (a rotated rectangle holds all the corners).
+    box = np.array([[lo_can[0], lo_can[1]], [hi_can[0], lo_can[1]], [hi_can[0], hi_can[1]], [lo_can[0], hi_can[1]]])
+    out = box @ to_window[:, :2].T + to_window[:, 2]
+    lo, hi = np.floor(out.min(axis=0)) - 2, np.ceil(out.max(axis=0)) + 3
     c0, r0 = max(int(lo[0]), 0), max(int(lo[1]), 0)
     c1, r1 = min(int(hi[0]), size), min(int(hi[1]), size)
-    u0, v0 = (int(v) for v in np.clip(lo_can[visible].min(axis=0), 0, n))
-    u1, v1 = (int(v) + 1 for v in np.clip(hi_can[visible].max(axis=0), -1, n - 1))
+    u0, v0 = (int(v) for v in np.clip(lo_can, 0, n))
+    u1, v1 = (int(v) + 1 for v in np.clip(hi_can, -1, n - 1))
     if c1 <= c0 or r1 <= r0:
         canvas[v0:v1, u0:u1] = 0
         return None

@@ -36,13 +36,6 @@ def _int_px(value: float) -> int:
     return int(value)
 
 
-def _homogeneous(m: np.ndarray) -> np.ndarray:
-    out = np.zeros(m.shape[:-2] + (3, 3))
-    out[..., :2, :] = m
-    out[..., 2, 2] = 1.0
-    return out
-
-
 @dataclass(frozen=True)
 class WindowGeometry:
     """The devkit's canvas constants for one raster size and extent.
@@ -85,62 +78,57 @@ class WindowGeometry:
         return self.canvas_px / 2
 
     # -- canvas -> output ------------------------------------------------------------------------
-    def canvas_to_output(self, yaw: np.ndarray) -> np.ndarray:
-        """``(..., 2, 3)``: the devkit's ``getRotationMatrix2D(centre, pi/2 - yaw)`` minus the crop offset."""
-        theta = np.pi / 2 - np.asarray(yaw, dtype=np.float64)
+    def canvas_to_output(self, yaw: float) -> np.ndarray:
+        """``(2, 3)``: the devkit's ``getRotationMatrix2D(centre, pi/2 - yaw)`` minus the crop offset."""
         # getRotationMatrix2D takes degrees; go through them as the devkit does.
-        theta = np.deg2rad(np.rad2deg(theta))
-        a, b = np.cos(theta), np.sin(theta)
+        theta = math.radians(math.degrees(math.pi / 2 - float(yaw)))
+        a, b = math.cos(theta), math.sin(theta)
         c = self.half
-        m = np.empty(theta.shape + (2, 3))
-        m[..., 0, 0], m[..., 0, 1], m[..., 0, 2] = a, b, (1 - a) * c - b * c - self.col_off
-        m[..., 1, 0], m[..., 1, 1], m[..., 1, 2] = -b, a, b * c + (1 - a) * c - self.row_off
-        return m
+        return np.array([[a, b, (1 - a) * c - b * c - self.col_off],
+                         [-b, a, b * c + (1 - a) * c - self.row_off]])
 
     # -- output -> global grid ---------------------------------------------------------------------
-    @staticmethod
-    def _world_to_grid(grid_res: float, grid_origin: tuple[float, float]) -> np.ndarray:
-        """World metres -> pixel of a grid whose pixel (0, 0) samples ``grid_origin`` (metres)."""
-        x0, y0 = grid_origin
-        return np.array([[1 / grid_res, 0, -x0 / grid_res], [0, 1 / grid_res, -y0 / grid_res], [0, 0, 1.0]])
-
-    def static_to_grid(self, x: np.ndarray, y: np.ndarray, yaw: np.ndarray, grid_res: float,
+    def static_to_grid(self, x: float, y: float, yaw: float, grid_res: float,
                        grid_origin: tuple[float, float]) -> np.ndarray:
-        """``(..., 2, 3)``: output pixel ``(C, R)`` -> global grid pixel ``(j, i)`` for the polygon layers."""
-        x, y, yaw = (np.asarray(v, dtype=np.float64) for v in (x, y, yaw))
-        n = self.canvas_px
-        side = 2 * self.extent
+        """``(2, 3)``: output pixel ``(C, R)`` -> pixel ``(j, i)`` of a grid (``grid_res`` m/px, pixel
+        (0, 0) sampling ``grid_origin``) for the polygon layers (the devkit's ``get_map_mask`` frame)."""
+        n, side = self.canvas_px, 2 * self.extent
         k = side / n
-        # (C, R) -> target frame (lx right, ly ahead).
-        local = np.array([[k, 0, k * self.col_off - side / 2],
-                          [0, -k, k * (n - 1 - self.row_off) - side / 2],
-                          [0, 0, 1.0]])
-        s, c = np.sin(yaw), np.cos(yaw)
-        world = np.zeros(yaw.shape + (3, 3))
-        world[..., 0, 0], world[..., 0, 1], world[..., 0, 2] = s, c, x
-        world[..., 1, 0], world[..., 1, 1], world[..., 1, 2] = -c, s, y
-        world[..., 2, 2] = 1.0
-        full = self._world_to_grid(grid_res, grid_origin) @ world @ local
-        return full[..., :2, :]
+        # Output (C, R) -> target frame: lx = k C + lx0 (right), ly = -k R + ly0 (ahead).
+        lx0 = k * self.col_off - side / 2
+        ly0 = k * (n - 1 - self.row_off) - side / 2
+        s, c = math.sin(yaw), math.cos(yaw)
+        # World: x + s lx + c ly, y - c lx + s ly; then grid pixels.
+        x0, y0 = grid_origin
+        g = grid_res
+        return np.array([[s * k / g, -c * k / g, (x + s * lx0 + c * ly0 - x0) / g],
+                         [-c * k / g, -s * k / g, (y - c * lx0 + s * ly0 - y0) / g]])
 
-    def lanes_to_grid(self, x: np.ndarray, y: np.ndarray, yaw: np.ndarray, grid_res: float,
+    def lanes_to_grid(self, x: float, y: float, yaw: float, grid_res: float,
                       grid_origin: tuple[float, float]) -> np.ndarray:
-        """``(..., 2, 3)``: output pixel -> global grid pixel for what the devkit draws on its canvas.
+        """``(2, 3)``: output pixel -> grid pixel for what the devkit draws on its canvas.
 
         Inverts the rotation and crop, undoes the mean half-pixel of the devkit's ``floor`` snapping,
         then maps canvas pixels to world metres (``dx = (u - N/2) res``, ``dy = -(v - N/2) res``).
         """
-        x, y, yaw = (np.asarray(v, dtype=np.float64) for v in (x, y, yaw))
-        inv = np.linalg.inv(_homogeneous(self.canvas_to_output(yaw)))
-        res, h = self.resolution, self.half
-        canvas_to_world = np.zeros(yaw.shape + (3, 3))
-        canvas_to_world[..., 0, 0] = res
-        canvas_to_world[..., 0, 2] = x + (_FLOOR_BIAS - h) * res
-        canvas_to_world[..., 1, 1] = -res
-        canvas_to_world[..., 1, 2] = y - (_FLOOR_BIAS - h) * res
-        canvas_to_world[..., 2, 2] = 1.0
-        full = self._world_to_grid(grid_res, grid_origin) @ canvas_to_world @ inv
-        return full[..., :2, :]
+        m = self.canvas_to_output(yaw)
+        a, b, t0, t1 = m[0, 0], m[0, 1], m[0, 2], m[1, 2]
+        # Canvas point of output (C, R): u = a C - b R - (a t0 - b t1), v = b C + a R - (b t0 + a t1).
+        res, h, g = self.resolution, self.half, grid_res
+        x0, y0 = grid_origin
+        f = res / g
+        return np.array([[f * a, -f * b, (res * (_FLOOR_BIAS - h - (a * t0 - b * t1)) + x - x0) / g],
+                         [-f * b, -f * a, (-res * (_FLOOR_BIAS - h - (b * t0 + a * t1)) + y - y0) / g]])
+
+    def in_window(self, xy: np.ndarray, radius: np.ndarray | float, x: float, y: float, yaw: float) -> np.ndarray:
+        """``(n,)`` bool: whether discs (global centres ``xy`` ``(n, 2)``, ``radius`` metres) may meet
+        the window of a target at ``(x, y, yaw)`` (a conservative test on the window's own axes)."""
+        dx, dy = xy[:, 0] - x, xy[:, 1] - y
+        c, s = math.cos(yaw), math.sin(yaw)
+        ahead = c * dx + s * dy
+        left = c * dy - s * dx
+        return ((ahead >= -self.meters_behind - radius) & (ahead <= self.meters_ahead + radius) &
+                (left >= -self.meters_right - radius) & (left <= self.meters_left + radius))
 
     def window_radius_m(self) -> float:
         """Distance from the target to the farthest corner of the output window, metres."""

@@ -11,8 +11,9 @@ scene and raster resolution (:class:`MapImages`):
   segment by its start pose), as a :func:`~cattraj.raster_colours.lane_code`, drawn with ``cv2.line``
   at the devkit's thickness in the devkit's order (lanes, then lane connectors) and spread two
   pixels past the lines so that every pixel a lane touches finds a heading;
-* the lane centrelines as one array of points with per-lane offsets and bounding boxes, so that a
-  sample can pick the lanes near its target with a few vectorised comparisons.
+* the lane centrelines cut into short overlapping pieces (:data:`PIECE_POINTS` points, about 16 m),
+  as one array of points with per-piece offsets, centres and radii, so that a sample can pick the
+  pieces its window meets with a few vectorised comparisons and draw little outside it.
 
 Per sample the rasterizer warps ``static_rgb`` and ``lane_code`` into the target's window and draws
 the lane lines' coverage itself (``cattraj.raster``). About four bytes per grid pixel (an RGB image
@@ -33,6 +34,8 @@ from cattraj.scene import MapLayers
 
 #: Fixed-point bits for sub-pixel line endpoints (cv2 ``shift``).
 _SHIFT = 4
+#: Points per lane piece (the lanes are discretised at 1 m, so pieces span about 15 m).
+PIECE_POINTS = 16
 
 
 @dataclass(frozen=True)
@@ -48,9 +51,11 @@ class MapImages:
         static_rgb: ``(H, W, 3)`` uint8 RGB, the coloured polygon layers.
         lane_code: ``(H', W')`` uint8 lane heading codes (meaningful on and near the lane lines).
         lane_thickness_px: the ``cv2.line`` thickness the codes were drawn with, in grid pixels.
-        lane_points: ``(n, 2)`` float64, every lane's centreline points (global x, y), lane after lane.
-        lane_offsets: ``(L + 1,)`` int64, lane ``k`` is ``lane_points[lane_offsets[k]:lane_offsets[k+1]]``.
-        lane_bounds: ``(L, 4)`` float64 ``x_min, y_min, x_max, y_max`` of each lane's points.
+        piece_points: ``(n, 2)`` float64, the centreline points (global x, y) of every lane piece, piece
+            after piece (consecutive pieces of a lane share their end point).
+        piece_offsets: ``(K + 1,)`` int64, piece ``k`` is ``piece_points[piece_offsets[k]:piece_offsets[k+1]]``.
+        piece_centres: ``(K, 2)`` float64, the centre of each piece's bounding box.
+        piece_radii: ``(K,)`` float64, the half-diagonal of each piece's bounding box (metres).
     """
 
     origin_xy: tuple[float, float]
@@ -60,9 +65,10 @@ class MapImages:
     static_rgb: np.ndarray
     lane_code: np.ndarray
     lane_thickness_px: int
-    lane_points: np.ndarray
-    lane_offsets: np.ndarray
-    lane_bounds: np.ndarray
+    piece_points: np.ndarray
+    piece_offsets: np.ndarray
+    piece_centres: np.ndarray
+    piece_radii: np.ndarray
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -71,12 +77,7 @@ class MapImages:
 
     @property
     def nbytes(self) -> int:
-        return self.static_rgb.nbytes + self.lane_code.nbytes + self.lane_points.nbytes
-
-    def lanes_near(self, x_min: float, y_min: float, x_max: float, y_max: float) -> np.ndarray:
-        """Indices of the lanes whose points' box meets the box ``[x_min, x_max] x [y_min, y_max]``."""
-        b = self.lane_bounds
-        return np.flatnonzero((b[:, 2] >= x_min) & (b[:, 0] <= x_max) & (b[:, 3] >= y_min) & (b[:, 1] <= y_max))
+        return self.static_rgb.nbytes + self.lane_code.nbytes + self.piece_points.nbytes
 
 
 def _crop_box(layers: MapLayers, bounds_xy: tuple[float, float, float, float]) -> tuple[int, int, int, int]:
@@ -193,13 +194,17 @@ def build_map_images(layers: MapLayers, bounds_xy: tuple[float, float, float, fl
     static = _static_image(layers, box, 1)
     code_shape = (len(range(box[1], box[3], step)), len(range(box[0], box[2], step)))
     code = _lane_code_image(lanes, origin, res * step, code_shape, thickness)
-    kept = [p for p in lanes if len(p) >= 2]
-    if kept:
-        points = np.concatenate([p[:, :2] for p in kept])
-        offsets = np.concatenate([[0], np.cumsum([len(p) for p in kept])]).astype(np.int64)
-        bounds = np.array([[p[:, 0].min(), p[:, 1].min(), p[:, 0].max(), p[:, 1].max()] for p in kept])
+    pieces = [p[k:k + PIECE_POINTS, :2] for p in lanes if len(p) >= 2
+              for k in range(0, len(p) - 1, PIECE_POINTS - 1)]
+    if pieces:
+        points = np.concatenate(pieces)
+        offsets = np.concatenate([[0], np.cumsum([len(p) for p in pieces])]).astype(np.int64)
+        lo = np.array([p.min(axis=0) for p in pieces])
+        hi = np.array([p.max(axis=0) for p in pieces])
+        centres, radii = (lo + hi) / 2, np.hypot(*((hi - lo) / 2).T)
     else:
-        points, offsets, bounds = np.zeros((0, 2)), np.zeros(1, np.int64), np.zeros((0, 4))
+        points, offsets, centres, radii = np.zeros((0, 2)), np.zeros(1, np.int64), np.zeros((0, 2)), np.zeros(0)
     return MapImages(origin_xy=origin, static_resolution=res, code_resolution=res * step, step=step,
                      static_rgb=static, lane_code=code,
-                     lane_thickness_px=thickness, lane_points=points, lane_offsets=offsets, lane_bounds=bounds)
+                     lane_thickness_px=thickness, piece_points=points, piece_offsets=offsets,
+                     piece_centres=centres, piece_radii=radii)
