@@ -176,6 +176,7 @@ def train_cmd(
     amp: bool = typer.Option(True, "--amp/--no-amp", help="bf16 autocast on CUDA."),
     progress: Optional[bool] = typer.Option(None, "--progress/--no-progress",
                                             help="Progress bars (default: when stderr is a terminal)."),
+    threads: Optional[int] = typer.Option(None, "--threads", help="torch CPU threads (default: torch's)."),
 ) -> None:
     """Train a model (the paper's recipe by default); multi-GPU with torchrun --nproc_per_node N."""
     from cattraj.training.trainer import run_train
@@ -184,7 +185,7 @@ def train_cmd(
     run_train(config=config, data=data, train_split=train_split, val_split=val_split, out=out, epochs=epochs,
               device=device, resume=resume, batch_size=batch_size, workers=workers, seed=seed,
               max_steps=max_steps, train_limit=train_limit, val_limit=val_limit, raster_cache=cache, amp=amp,
-              progress=progress)
+              progress=progress, threads=threads)
 
 
 @app.command("models")

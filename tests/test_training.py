@@ -62,7 +62,7 @@ def test_cli_end_to_end(small_logs: Path, tmp_path: Path) -> None:
     cfg_path = tiny_yaml(tmp_path / "tiny.yaml")
     args = ["train", "--config", str(cfg_path), "--data", str(small_logs), "--train-split", "mini_train",
             "--val-split", "mini_val", "--out", str(run), "--epochs", "2", "--device", "cpu",
-            "--train-limit", "16", "--val-limit", "8", "--seed", "3", "--no-progress"]
+            "--train-limit", "16", "--val-limit", "8", "--seed", "3", "--progress", "--threads", "1"]
     res = CliRunner().invoke(app, args)
     assert res.exit_code == 0, res.output + repr(res.exception)
     for name in ("last.pt", "best.pt", "metrics.csv", "config.yaml"):

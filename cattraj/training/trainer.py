@@ -74,6 +74,8 @@ class TrainOptions:
         tensorboard: write TensorBoard events.
         progress: rich progress bars (None: when stderr is a terminal); quiet: no summary lines.
         log_every: steps between ``train/loss_step`` TensorBoard points.
+        threads: torch intra-op CPU threads (``torch.set_num_threads``); None keeps torch's default.
+            On a shared or small CPU 1 can be many times faster than the default.
     """
 
     config: Path | str | ExperimentConfig | None
@@ -96,6 +98,7 @@ class TrainOptions:
     progress: bool | None = None
     quiet: bool = False
     log_every: int = 10
+    threads: int | None = None
 
 
 @dataclass
@@ -169,10 +172,12 @@ def train(opts: TrainOptions, *, train_set: TargetSet | None = None,
         CattrajError: bad options, config, data or checkpoint (nothing is written before the
             inputs are checked, and every file is written atomically).
     """
-    for name in ("epochs", "batch_size", "max_steps", "train_limit", "val_limit", "log_every"):
+    for name in ("epochs", "batch_size", "max_steps", "train_limit", "val_limit", "log_every", "threads"):
         _positive(f"--{name.replace('_', '-')}", getattr(opts, name))
     if opts.workers is not None and (not isinstance(opts.workers, int) or opts.workers < 0):
         raise CattrajError(f"--workers must be an integer >= 0, got {opts.workers!r}")
+    if opts.threads is not None:
+        torch.set_num_threads(opts.threads)
     ctx = init_distributed(opts.device)
     was_deterministic = torch.are_deterministic_algorithms_enabled()
     try:
