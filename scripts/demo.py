@@ -20,12 +20,12 @@ OUT = Path(os.environ.get("CATTRAJ_DEMO_OUT", ROOT / "demo_out"))
 CATTRAJ = [sys.executable, "-m", "cattraj"]
 
 
-def step(title: str, *args: str) -> None:
-    """Run one ``cattraj`` command, echoing it; stop the demo on failure."""
+def step(title: str, *args: str, ok: tuple[int, ...] = (0,)) -> None:
+    """Run one ``cattraj`` command, echoing it; stop the demo on an exit code not in ``ok``."""
     print(f"\n== {title}\n$ cattraj {' '.join(args)}", flush=True)
     t0 = time.perf_counter()
     proc = subprocess.run([*CATTRAJ, *args], cwd=ROOT)
-    if proc.returncode != 0:
+    if proc.returncode not in ok:
         sys.exit(f"demo: step '{title}' failed with exit code {proc.returncode}")
     print(f"   ({time.perf_counter() - t0:.1f} s)", flush=True)
 
@@ -55,16 +55,19 @@ def main() -> None:
              "eval", str(logs), "--model", model, "--split", "mini_val", "--out", str(evals / model))
 
     run = OUT / "run"
-    step("train the paper's model, small configuration, short schedule (CPU)",
+    step("train the paper's model, small configuration, a smoke-sized schedule (CPU)",
          "train", "--config", "configs/cat_small.yaml", "--data", str(logs),
          "--train-split", "mini_train", "--val-split", "mini_val", "--out", str(run),
-         "--epochs", os.environ.get("CATTRAJ_DEMO_EPOCHS", "4"), "--device", "cpu",
-         "--no-progress")
+         "--epochs", os.environ.get("CATTRAJ_DEMO_EPOCHS", "1"),
+         "--train-limit", os.environ.get("CATTRAJ_DEMO_TRAIN_LIMIT", "128"),
+         "--val-limit", "64", "--device", "cpu", "--no-progress")
     step("evaluate the trained model on mini_val", "eval", str(logs), "--model",
          str(run / "best.pt"), "--split", "mini_val", "--out", str(evals / "cat_small"))
+    # Informational: a one-epoch CPU run on 128 targets is a smoke run of the pipeline, not a
+    # trained model, so the gate may well say REGRESSED here (exit 1) without stopping the demo.
     step("compare it with constant velocity (lower is better)", "compare",
          str(evals / "cat_small" / "metrics.json"), str(evals / "cv" / "metrics.json"),
-         "--metric", "MinADEK_5", "--metric", "MinFDEK_5")
+         "--metric", "MinADEK_5", "--metric", "MinFDEK_5", ok=(0, 1))
 
     val_scene = next(p for p in sorted(logs.glob("*.mcap"))
                      if "mini_val" in read_scene(p).splits)
