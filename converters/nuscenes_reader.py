@@ -21,6 +21,7 @@ import math
 import re
 import sys
 from array import array
+from operator import itemgetter
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -47,6 +48,7 @@ PREDICTION_SCENES = Path("maps") / "prediction" / "prediction_scenes.json"
 
 _CHUNK_CHARS = 1 << 20
 _WS = re.compile(r"[ \t\r\n]*").match
+_SEP = re.compile(r"[ \t\r\n]*,[ \t\r\n]*").match
 _MAX_RECORD_CHARS = 64 << 20  # a record larger than this is taken to be malformed JSON
 
 
@@ -150,6 +152,10 @@ def iter_json_array(path: Path) -> Iterator[dict[str, Any]]:
                 raise fail(idx, f"record {count} is a {type(obj).__name__}, not an object")
             yield obj
             count += 1
+            m = _SEP(buf, end)  # fast path: ", " and the next record already in the buffer
+            if m is not None and m.end() < len(buf):
+                idx = m.end()
+                continue
             idx = skip_ws(end)
             if idx >= len(buf):
                 raise fail(idx, "unexpected end of file inside the array")
@@ -549,8 +555,14 @@ def _build_payload(dataroot: Path, version: str, scene_rec: dict, location: str,
     ints = np.array(buf.ints, dtype=np.int64).reshape(n, 4)
     ann_sample = rank[ints[:, 0]] if n else np.zeros(0, dtype=np.int64)
     perm = np.argsort(ann_sample, kind="stable")  # by sample; table order within a sample
-    tokens = tuple(buf.strs[3 * j] for j in perm)
-    ann_index = {t: k for k, t in enumerate(tokens)}
+    aorder = perm.tolist()
+
+    def take(seq: list) -> tuple:
+        """``seq`` reordered by ``perm`` (itemgetter: one C call)."""
+        return itemgetter(*aorder)(seq) if n > 1 else tuple(seq[j] for j in aorder)
+
+    tokens = take(buf.strs[0::3])
+    ann_index = dict(zip(tokens, range(n)))
     if len(ann_index) != n:
         raise CattrajError(f"sample_annotation.json: a token of scene {name} appears twice")
     inst_tab = ints[perm, 1]
@@ -558,17 +570,14 @@ def _build_payload(dataroot: Path, version: str, scene_rec: dict, location: str,
     num = np.array(buf.num, dtype=np.float64).reshape(n, 10)[perm]
 
     def links(offset: int, field: str) -> np.ndarray:
-        out = np.empty(n, dtype=np.int32)
-        for k, j in enumerate(perm):
-            tok = buf.strs[3 * j + offset]
-            if not tok:
-                out[k] = -1
-                continue
-            idx = ann_index.get(tok)
-            if idx is None:
-                raise CattrajError(f"sample_annotation.json: record {buf.strs[3 * j]} field '{field}' refers "
-                                   f"to token {tok!r}, which is not an annotation of scene {name}")
-            out[k] = idx
+        get = ann_index.get
+        out = np.array([get(t, -2) if t else -1 for t in take(buf.strs[offset::3])], dtype=np.int32)
+        bad = np.flatnonzero(out == -2)
+        if len(bad):
+            k = int(bad[0])
+            raise CattrajError(f"sample_annotation.json: record {tokens[k]} field '{field}' refers to "
+                               f"token {buf.strs[3 * aorder[k] + offset]!r}, which is not an annotation "
+                               f"of scene {name}")
         return out
 
     inst_local = {inst_tokens[t]: k for k, t in enumerate(uniq)}
@@ -595,8 +604,8 @@ def _build_payload(dataroot: Path, version: str, scene_rec: dict, location: str,
         ann_rotation=np.ascontiguousarray(num[:, 6:10]),
         ann_prev=links(1, "prev"),
         ann_next=links(2, "next"),
-        ann_visibility=tuple(buf.meta[2 * j] for j in perm),
-        ann_attributes=tuple(buf.meta[2 * j + 1] for j in perm),
+        ann_visibility=take(buf.meta[0::2]),
+        ann_attributes=take(buf.meta[1::2]),
         ann_num_lidar_pts=ints[perm, 2].astype(np.int32),
         ann_num_radar_pts=ints[perm, 3].astype(np.int32),
         prediction_tokens=tuple(pred),
