@@ -236,18 +236,21 @@ def _free_port() -> int:
 
 
 def test_ddp_gloo_two_processes(sets, small_logs: Path, tmp_path: Path) -> None:
+    """Two CPU processes (gloo): identical weights on both ranks, files only from rank 0."""
     import torch.multiprocessing as mp
 
     from cattraj.training.checkpoint import load_checkpoint
     from cattraj.training.data import TargetSet
 
-    train_set, val_set = sets
-    val7 = TargetSet(val_set.dataset, 7, with_truth=True)  # odd: the second rank's shard is padded
-    for i in range(7):
-        val7[i]  # warm the shared raster cache: the ranks then only read it
+    # Both sets over the one mini_val log (each rank then reads one log): train on its first 24
+    # targets, validate on the first 7 (odd: the second rank's shard is padded, then deduplicated).
+    val_ds = sets[1].dataset
+    train24, val7 = TargetSet(val_ds, 24), TargetSet(val_ds, 7, with_truth=True)
+    for i in range(24):
+        train24[i]  # warm the shared raster cache: the ranks then only read it
     run, dump = tmp_path / "run", tmp_path / "dump"
     dump.mkdir()
-    mp.spawn(ddp_worker, args=(2, _free_port(), str(small_logs), str(run), str(dump), train_set, val7),
+    mp.spawn(ddp_worker, args=(2, _free_port(), str(small_logs), str(run), str(dump), train24, val7),
              nprocs=2, join=True)
     r0, r1 = torch.load(dump / "rank0.pt", weights_only=True), torch.load(dump / "rank1.pt", weights_only=True)
     assert r0["step"] == r1["step"] == 3

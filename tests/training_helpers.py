@@ -101,7 +101,7 @@ def ddp_worker(rank: int, world: int, port: int, logs: str, out: str, dump: str,
         builtins.open, os.replace, os.mkdir = spy_open, spy_replace, spy_mkdir
     from cattraj.training.trainer import TrainOptions, train
 
-    result = train(TrainOptions(config=tiny_config(**{"train__batch_size": 4}), data=logs, train_split="mini_train",
+    result = train(TrainOptions(config=tiny_config(**{"train__batch_size": 4}), data=logs, train_split="mini_val",
                                 val_split="mini_val", out=out, device="cpu", max_steps=3, train_limit=24,
                                 val_limit=7, raster_cache=None, progress=False, quiet=True),
                    train_set=train_set, val_set=val_set)

@@ -78,7 +78,7 @@ def validate(model: torch.nn.Module, loader: Any, loss_fn: Callable[..., Any] | 
             out.trajectories, out.probabilities = out.trajectories.float(), out.probabilities.float()
             traj, probs = global_predictions(out, batch)
             keep = [j for j, gt in enumerate(truths) if has_full_future(gt)]
-            skipped.update(int(index[j]) for j in range(len(index)) if j not in set(keep))
+            skipped.update(int(index[j]) for j, gt in enumerate(truths) if not has_full_future(gt))
             if keep:
                 gt = np.stack([truths[j] for j in keep])
                 rows.append(score_batch(traj[keep], probs[keep], gt))
