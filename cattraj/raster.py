@@ -8,18 +8,33 @@ humans and animals orange, the target red), heading up, the target ``meters_ahea
 and ``meters_left`` from the left edge. Each layer covers the ones below wherever its grey value
 (OpenCV's ``BGR2GRAY`` of the RGB data, as the devkit computes it) is non-zero.
 
-How it is drawn differs: instead of rebuilding map polygons for every sample, each scene's map is
-coloured once on its global 0.1 m grid (:mod:`cattraj.raster_map`), and a sample costs a few
-``cv2.warpAffine`` calls from that grid into the target's window (nearest for the polygon layers and
-lane headings, bilinear for lane coverage, which reproduces the devkit's softened lane edges), a
-colour lookup for the lanes, and one ``cv2.fillConvexPoly`` per visible box, drawn directly in the
-window (:mod:`cattraj.raster_agents`). The devkit's pixel conventions (its canvas, the one-pixel
-offset of its polygon layers, lanes and boxes cut off outside its square canvas) are kept, so that
-at its own size (:meth:`RasterSpec.devkit`, 500 px at 0.1 m/px) the images agree pixel for pixel
-except along edges (``tests/test_raster.py`` measures how closely).
+How it is drawn differs: the devkit rebuilds shapely polygons of the whole map for every sample and
+rasterises, rotates and combines float64 canvases; here each scene's map is coloured once on its
+global 0.1 m grid (:mod:`cattraj.raster_map`) and a sample costs:
+
+* one ``cv2.warpAffine`` (nearest) of the coloured polygon layers into the target's window, through
+  the devkit's ``get_map_mask`` pixel frame (:mod:`cattraj.raster_geometry`);
+* the lanes' coverage drawn exactly as the devkit draws it (one ``cv2.polylines`` call: the lane
+  pieces near the window, snapped to its canvas with ``int``, 5 px thick) on a scratch canvas and
+  warped bilinearly into the window as the devkit rotates its canvas (so the softened, cut-off
+  edges are the devkit's), coloured by the heading of the lane under each pixel, read (nearest)
+  from the scene's pre-drawn heading image and looked up in a hue table for the target's heading;
+* the boxes drawn as the devkit draws them (``cv2.fillPoly`` of its integer ``boxPoints`` corners on
+  the canvas, :mod:`cattraj.raster_agents`) and warped bilinearly, only where boxes are.
+
+Drawing lanes and boxes on the devkit's own canvas rather than straight into the window is what
+makes them agree with it along their edges: the devkit snaps every lane point and box corner to
+its target-centred pixel grid, which no fixed image can reproduce (a pre-drawn lane image gave a
+lane IoU of 0.92-0.94 against the devkit, these give 0.997). The polygon layers keep a sub-pixel
+difference: the devkit rounds their vertices in the rotated frame of each sample, the map layers
+are rounded on the global grid (IoU 0.97-0.99 for crossings and walkways, 0.995 for the drivable
+area). At the devkit's own size (:meth:`RasterSpec.devkit`, 500 px at 0.1 m/px) ``tests/test_raster.py``
+measures the agreement: >= 98 % of pixels within 8 levels per raster, every layer's IoU >= 0.97.
 
 At other sizes the devkit's conventions are applied at that resolution, as the devkit itself would
 with ``resolution = window / size_px``: lanes are 5 raster pixels wide, boxes snap to raster pixels.
+``tests/test_raster.py`` also compares the default 240 px raster with the devkit's given
+``resolution=50/240``.
 
 Unknown categories: the devkit raises ``ValueError`` for a category name containing none of
 ``vehicle``, ``object``, ``human``, ``animal``; we draw such agents in the object colour (magenta).
@@ -274,15 +289,17 @@ class Rasterizer:
         drawn = draw_boxes(agent_canvas, boxes, geom, int(scene.ann_instance[target_ann]),
                            np.array([x, y]), yaw, to_window)
         if drawn is not None:
-            (c0, r0, c1, r1), (u0, v0, u1, v1) = drawn
-            part = to_window.copy()
-            part[:, 2] -= (c0, r0)
-            agents = cv2.warpAffine(agent_canvas, part, (c1 - c0, r1 - r0), flags=cv2.INTER_LINEAR,
-                                    borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-            agent_canvas[v0:v1, u0:u1] = 0
-            _combine(out[r0:r1, c0:c1], agents)
-            if layers is not None:
-                layers["agents"][r0:r1, c0:c1] = agents
+            window_boxes, canvas_boxes = drawn
+            for c0, r0, c1, r1 in window_boxes:
+                part = to_window.copy()
+                part[:, 2] -= (c0, r0)
+                agents = cv2.warpAffine(agent_canvas, part, (c1 - c0, r1 - r0), flags=cv2.INTER_LINEAR,
+                                        borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+                _combine(out[r0:r1, c0:c1], agents)
+                if layers is not None:
+                    layers["agents"][r0:r1, c0:c1] = agents
+            for u0, v0, u1, v1 in canvas_boxes:
+                agent_canvas[v0:v1, u0:u1] = 0
         if layers is not None:
             layers["image"] = out.copy()
 

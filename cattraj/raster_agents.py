@@ -140,9 +140,12 @@ def canvas_corners(boxes: SampleBoxes, geom: WindowGeometry, target_xy: np.ndarr
     return np.trunc(pts).astype(np.float64)
 
 
+Box = tuple[int, int, int, int]
+
+
 def draw_boxes(canvas: np.ndarray, boxes: SampleBoxes, geom: WindowGeometry, target_instance: int,
                target_xy: np.ndarray, target_yaw: float,
-               to_window: np.ndarray) -> tuple[tuple[int, int, int, int], tuple[int, int, int, int]] | None:
+               to_window: np.ndarray) -> tuple[list[Box], list[Box]] | None:
     """Fill the sample's boxes for one target into ``canvas`` (``(N, N, 3)`` uint8, all zero).
 
     The target instance's boxes are red (faded), the others by category; later boxes cover earlier
@@ -150,9 +153,10 @@ def draw_boxes(canvas: np.ndarray, boxes: SampleBoxes, geom: WindowGeometry, tar
     canvas -> window map (:meth:`WindowGeometry.canvas_to_output`).
 
     Returns:
-        None when nothing was drawn, else ``(window_box, canvas_box)``: the output-window box
-        ``(c0, r0, c1, r1)`` (end-exclusive) that the drawn boxes can reach after the bilinear warp,
-        and the canvas box ``(u0, v0, u1, v1)`` that was drawn on (callers re-zero it).
+        None when nothing was drawn, else ``(window_boxes, canvas_boxes)``: output-window boxes
+        ``(c0, r0, c1, r1)`` (end-exclusive) that together hold every pixel the drawn boxes reach
+        after the bilinear warp (one per agent, or one for all when that is smaller), and the canvas
+        boxes ``(u0, v0, u1, v1)`` that were drawn on (callers re-zero them).
     """
     if len(boxes) == 0:
         return None
@@ -162,22 +166,35 @@ def draw_boxes(canvas: np.ndarray, boxes: SampleBoxes, geom: WindowGeometry, tar
     if len(which) == 0:
         return None
     corners = canvas_corners(boxes, geom, target_xy, which)
-    n, size = geom.canvas_px, geom.size_px
     pts = corners.astype(np.int32)
-    is_target = (boxes.instance[which] == target_instance).tolist()
+    instance = boxes.instance[which]
+    is_target = (instance == target_instance).tolist()
     for k, p, t in zip(which.tolist(), pts, is_target):
         cv2.fillPoly(canvas, [p], boxes.colour_target[k] if t else boxes.colour_other[k])
-    flat = corners.reshape(-1, 2)
-    lo_can, hi_can = flat.min(axis=0), flat.max(axis=0)
-    # The window box of the canvas box's image (a rotated rectangle holds all the corners).
-    box = np.array([[lo_can[0], lo_can[1]], [hi_can[0], lo_can[1]], [hi_can[0], hi_can[1]], [lo_can[0], hi_can[1]]])
-    out = box @ to_window[:, :2].T + to_window[:, 2]
-    lo, hi = np.floor(out.min(axis=0)) - 2, np.ceil(out.max(axis=0)) + 3
-    c0, r0 = max(int(lo[0]), 0), max(int(lo[1]), 0)
-    c1, r1 = min(int(hi[0]), size), min(int(hi[1]), size)
-    u0, v0 = (int(v) for v in np.clip(lo_can, 0, n))
-    u1, v1 = (int(v) + 1 for v in np.clip(hi_can, -1, n - 1))
-    if c1 <= c0 or r1 <= r0:
-        canvas[v0:v1, u0:u1] = 0
+    # Canvas boxes per agent (an agent's boxes are consecutive), and their images in the window (the
+    # rotated canvas box holds all its corners).
+    starts = np.flatnonzero(np.concatenate([[True], instance[1:] != instance[:-1]]))
+    lo_can = np.minimum.reduceat(corners.min(axis=1), starts)
+    hi_can = np.maximum.reduceat(corners.max(axis=1), starts)
+    rect = np.stack([lo_can, np.stack([hi_can[:, 0], lo_can[:, 1]], 1), hi_can,
+                     np.stack([lo_can[:, 0], hi_can[:, 1]], 1)], axis=1)
+    out = rect @ to_window[:, :2].T + to_window[:, 2]
+    n, size = geom.canvas_px, geom.size_px
+    lo = np.clip(np.floor(out.min(axis=1)) - 2, 0, size).astype(np.int64)
+    hi = np.clip(np.ceil(out.max(axis=1)) + 3, 0, size).astype(np.int64)
+    ulo = np.clip(lo_can, 0, n).astype(np.int64)
+    uhi = np.clip(hi_can + 1, 0, n).astype(np.int64)
+    canvas_boxes = [(int(a), int(b), int(c), int(d)) for (a, b), (c, d) in zip(ulo, uhi)]
+    area = np.clip(hi - lo, 0, None).prod(axis=1)
+    keep = area > 0
+    if not keep.any():
+        for u0, v0, u1, v1 in canvas_boxes:
+            canvas[v0:v1, u0:u1] = 0
         return None
-    return (c0, r0, c1, r1), (u0, v0, u1, v1)
+    lo, hi = lo[keep], hi[keep]
+    union_lo, union_hi = lo.min(axis=0), hi.max(axis=0)
+    if int(area[keep].sum()) >= int((union_hi - union_lo).prod()):
+        window_boxes = [(int(union_lo[0]), int(union_lo[1]), int(union_hi[0]), int(union_hi[1]))]
+    else:
+        window_boxes = [(int(a), int(b), int(c), int(d)) for (a, b), (c, d) in zip(lo, hi)]
+    return window_boxes, canvas_boxes

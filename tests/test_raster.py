@@ -438,23 +438,27 @@ def test_parity_with_devkit(parity_scenes, devkit_raster, tmp_path_factory) -> N
 
 
 @pytest.mark.devkit
-def test_parity_at_a_coarser_resolution(parity_scenes, devkit_raster, tmp_path_factory) -> None:
-    """250 px over the same window (0.2 m/px, the devkit given ``resolution=0.2``): our coarse path
-    (the map sampled every second grid pixel, as for the 240 px default). The map's edge noise
-    (vertex rounding, +-half a pixel) is a larger share of each layer at this size, so the bounds
-    are lower: >= 95 % agreeing pixels per raster, IoU >= 0.95 (lanes and boxes stay >= 0.97)."""
+def test_parity_at_the_default_size(parity_scenes, devkit_raster, tmp_path_factory) -> None:
+    """The default 240 px raster against the devkit given ``resolution = 50 / 240`` (0.208 m/px).
+
+    The devkit rounds polygon vertices to its own rotated pixel grid (+-half a pixel, 0.1 m here):
+    on a 3 m walkway (14 px) that alone moves each edge by a third of a pixel on average, an IoU of
+    about 0.955 at best (measured: 0.946-0.960, with no systematic shift). So the bounds here are
+    >= 95 % agreeing pixels per raster and IoU >= 0.93 for the polygon layers; lanes and boxes,
+    drawn the devkit's way, keep >= 0.97."""
     import copy
 
     from nuscenes.prediction.input_representation.agents import AgentBoxesWithFadedHistory
 
+    spec = RasterSpec()
     static_r = copy.copy(devkit_raster[0])  # shares the loaded maps
-    static_r.resolution = 0.2
-    agent_r = AgentBoxesWithFadedHistory(static_r.helper, resolution=0.2)
+    static_r.resolution = spec.resolution
+    agent_r = AgentBoxesWithFadedHistory(static_r.helper, resolution=spec.resolution)
     targets = parity_targets(parity_scenes, per_scene_split=2, per_scene_other=1)
-    out_dir = tmp_path_factory.mktemp("raster_parity_coarse")
-    summary, failures, ious = _parity_run(RasterSpec(size_px=250), static_r, agent_r, targets, out_dir,
-                                          0.95, check_recombination=False)
+    out_dir = tmp_path_factory.mktemp("raster_parity_240")
+    summary, failures, ious = _parity_run(spec, static_r, agent_r, targets, out_dir, 0.95,
+                                          check_recombination=False)
     print(summary)
-    low = [n for n, v in ious.items() if v < (0.97 if n in ("lane", "agent", "target") else 0.95)]
+    low = [n for n, v in ious.items() if v < (0.97 if n in ("lane", "agent", "target") else 0.93)]
     assert not failures and not low, (f"{summary}\nlayers below their IoU bound: {low}\n" + "\n".join(failures)
                                       + f"\nimages (devkit | ours | disagreeing pixels) under {out_dir}")
