@@ -216,8 +216,10 @@ class _Run:
         self.sample_config = sample_config_for(self.config)
         self.raster_spec = raster_spec_for(self.config)
         cache = self.run_dir / RASTER_CACHE if opts.raster_cache == "run" else opts.raster_cache
-        self.train_set = train_set if train_set is not None else open_targets(opts.data, TRAIN_TARGET_MODE[self.config.data.targets],
-                                                   opts.train_split, self.sample_config, cache, opts.train_limit)
+        if train_set is None:
+            train_set = open_targets(opts.data, TRAIN_TARGET_MODE[self.config.data.targets], opts.train_split,
+                                     self.sample_config, cache, opts.train_limit)
+        self.train_set = train_set
         self.val_set = val_set
         if self.val_set is None and opts.val_split is not None:
             self.val_set = open_targets(opts.data, "split", opts.val_split, self.sample_config, cache,
