@@ -64,8 +64,8 @@ class WindowGeometry:
         extent = max(meters_ahead, meters_behind, meters_left, meters_right)
         n = _int_px(2 * extent / res)
         return cls(size_px=size_px, resolution=res, meters_ahead=meters_ahead, meters_behind=meters_behind,
-                   meters_left=meters_left, meters_right=meters_right, canvas_px=n, col_off=_int_px(n / 2 - meters_left / res),
-                   row_off=_int_px(n / 2 - meters_ahead / res))
+                   meters_left=meters_left, meters_right=meters_right, canvas_px=n,
+                   col_off=_int_px(n / 2 - meters_left / res), row_off=_int_px(n / 2 - meters_ahead / res))
 
     @property
     def extent(self) -> float:

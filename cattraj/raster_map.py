@@ -144,6 +144,10 @@ def _lane_code_image(lanes: list[np.ndarray], origin_xy: tuple[float, float], re
     return np.where(cov > 0, code, cv2.dilate(code, np.ones((5, 5), np.uint8)))
 
 
+def _lane_xy(layers: MapLayers) -> np.ndarray:
+    return np.concatenate([np.asarray(lane.poses, dtype=np.float64).reshape(-1, 3)[:, :2] for lane in layers.lanes])
+
+
 def map_bounds(layers: MapLayers, margin_m: float) -> tuple[float, float, float, float]:
     """``(x_min, y_min, x_max, y_max)`` metres: the area worth preparing for a scene's map.
 
@@ -156,14 +160,14 @@ def map_bounds(layers: MapLayers, margin_m: float) -> tuple[float, float, float,
         x0, y0 = layers.origin_xy
         box = [x0, y0, x0 + w * res, y0 + h * res]
         if layers.lanes:
-            pts = np.concatenate([np.asarray(lane.poses, dtype=np.float64).reshape(-1, 3)[:, :2] for lane in layers.lanes])
+            pts = _lane_xy(layers)
             box = [max(min(box[0], pts[:, 0].min()), box[0] - margin_m),
                    max(min(box[1], pts[:, 1].min()), box[1] - margin_m),
                    min(max(box[2], pts[:, 0].max()), box[2] + margin_m),
                    min(max(box[3], pts[:, 1].max()), box[3] + margin_m)]
         return tuple(float(v) for v in box)  # type: ignore[return-value]
     if layers.lanes:
-        pts = np.concatenate([np.asarray(lane.poses, dtype=np.float64).reshape(-1, 3)[:, :2] for lane in layers.lanes])
+        pts = _lane_xy(layers)
         return (float(pts[:, 0].min()), float(pts[:, 1].min()), float(pts[:, 0].max()), float(pts[:, 1].max()))
     return (0.0, 0.0, 0.0, 0.0)
 
