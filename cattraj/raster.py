@@ -168,6 +168,13 @@ class Rasterizer:
         self._lane_canvas: np.ndarray | None = None
         self._agent_canvas: np.ndarray | None = None
 
+    def __getstate__(self) -> dict:
+        """Pickles as its spec only (caches and scratch canvases are rebuilt on use)."""
+        return {"spec": self.spec, "cache_size": self.cache_size}
+
+    def __setstate__(self, state: dict) -> None:
+        self.__init__(state["spec"], state["cache_size"])  # type: ignore[misc]
+
     # -- per-scene precomputation ---------------------------------------------------------------
     def map_images(self, scene: Scene) -> MapImages:
         """The scene's prepared map images (built on first use for its map, then cached)."""

@@ -270,6 +270,17 @@ def test_map_cache_is_shared_by_scenes_with_one_map() -> None:
     assert np.array_equal(rz.render(twin, 4, ann(twin, 0, 4)), Rasterizer().render(scene, 4, ann(scene, 0, 4)))
 
 
+def test_rasterizer_pickles_without_its_caches() -> None:
+    import pickle
+
+    scene = world_scene()
+    rz = Rasterizer(RasterSpec(size_px=64), cache_size=3)
+    before = rz.render(scene, 4, ann(scene, 0, 4))
+    clone = pickle.loads(pickle.dumps(rz))
+    assert clone.spec == rz.spec and clone.cache_size == 3
+    assert np.array_equal(clone.render(scene, 4, ann(scene, 0, 4)), before)
+
+
 def test_scene_without_map() -> None:
     scene = make_scene([straight_track("vehicle.car", (10.0, 10.0), 0.0, 5.0, 5)], 5)
     img = Rasterizer().render_hwc(scene, 2, ann(scene, 0, 2))
