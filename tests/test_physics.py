@@ -86,7 +86,8 @@ def test_registry():
     assert set(predictor_names()) >= {"cv", "oracle"}
     cv = load_predictor("cv")
     assert isinstance(cv, Predictor) and cv.name == "cv" and isinstance(load_predictor("oracle"), PhysicsOracle)
-    with pytest.raises(CattrajError, match="checkpoint loading not implemented yet"):
+    # a .pt spec goes to the checkpoint loader (cattraj.predictors.checkpoint), which names the file
+    with pytest.raises(CattrajError, match=r"runs/model\.pt: file not found"):
         load_predictor("runs/model.pt")
     with pytest.raises(CattrajError, match="unknown predictor 'nope'"):
         load_predictor("nope")
