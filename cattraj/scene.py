@@ -51,9 +51,10 @@ class Lane:
 class MapLayers:
     """The map layers of a scene's region, rasterised on the global 0.1 m grid.
 
-    Pixel ``(row, col)`` of every mask covers global ``x in [(col0 + col) * res, (col0 + col + 1) * res)``
-    and ``y in [(row0 + row) * res, (row0 + row + 1) * res)``: rows grow with y (no vertical flip), as
-    in the devkit's ``NuScenesMap.get_map_mask`` full-map canvas. Because the crop sits on the same
+    Pixel ``(row, col)`` of every mask is the sample point at global ``x = (col0 + col) * res``,
+    ``y = (row0 + row) * res`` (a polygon vertex ``(x, y)`` lands on pixel ``round(x / res)``,
+    ``round(y / res)``, so the pixel stands for ``[(col0 + col - 1/2) * res, (col0 + col + 1/2) * res)``);
+    rows grow with y (no vertical flip), as in the devkit's ``NuScenesMap.get_map_mask`` full-map canvas. Because the crop sits on the same
     integer pixel grid as that canvas, a crop equals the devkit's full-map mask over the same pixels.
 
     Attributes:
@@ -80,7 +81,7 @@ class MapLayers:
 
     @property
     def origin_xy(self) -> tuple[float, float]:
-        """Global ``(x, y)`` in metres of the crop's corner (pixel (0, 0)'s lower-left corner)."""
+        """Global ``(x, y)`` in metres that pixel ``(0, 0)`` samples (its centre, not a corner)."""
         return self.origin_px[0] * self.resolution, self.origin_px[1] * self.resolution
 
 
