@@ -87,6 +87,7 @@ class ConstantVelocityHeading:
 
     name = "cv"
     needs_raster = False  # physics needs no map: evaluation renders no raster for it
+    uses_future = False  # causal: reads the history only
 
     def __init__(self, device: torch.device | str = "cpu", steps: int = FUT_STEPS, dt: float = DT) -> None:
         self.device = torch.device(device)
@@ -105,6 +106,7 @@ class PhysicsOracle:
 
     name = "oracle"
     needs_raster = False
+    uses_future = True  # by definition: replay and eval hand it Batch.future (an upper bound, not a model)
 
     def __init__(self, device: torch.device | str = "cpu", steps: int = FUT_STEPS, dt: float = DT) -> None:
         self.device = torch.device(device)
