@@ -29,6 +29,7 @@ from typing import Any
 import numpy as np
 from torch.utils.data import Dataset
 
+from cattraj.devices import log_paths as list_logs
 from cattraj.errors import CattrajError
 from cattraj.logformat import read_scene
 from cattraj.samples import Sample, SampleBuilder, SampleConfig
@@ -70,11 +71,7 @@ class LogDataset(Dataset):
         check_mode(targets)
         check_split(split, required=(targets == "split"))
         root = Path(logs)
-        if not root.is_dir():
-            raise CattrajError(f"log folder {root} does not exist or is not a folder")
-        paths = sorted(root.glob("*.mcap"))
-        if not paths:
-            raise CattrajError(f"no logs (*.mcap) in {root}")
+        paths = list_logs(root)
         if max_open_scenes < 1:
             raise CattrajError(f"max_open_scenes must be >= 1, not {max_open_scenes}")
         self.root = root

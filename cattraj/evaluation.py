@@ -40,6 +40,7 @@ import numpy as np
 import torch
 
 from cattraj.batch import PredictionOutput
+from cattraj.devices import log_paths, resolve_device  # noqa: F401  (re-exported: replay.cli)
 from cattraj.errors import CattrajError
 from cattraj.metrics.aggregate import MetricsReport, SampleMetrics, aggregate, compute_sample_metrics
 from cattraj.metrics.ground_truth import future_positions
@@ -99,36 +100,6 @@ class EvalResult:
         for inst, samp, traj, prob in zip(s.instance_tokens, s.sample_tokens, self.trajectories,
                                           self.probabilities):
             yield {"instance": inst, "sample": samp, "prediction": traj.tolist(), "probabilities": prob.tolist()}
-
-
-def resolve_device(spec: str) -> torch.device:
-    """``auto`` -> cuda when available, else cpu; ``cuda`` (or ``cuda:N``) without that GPU is an error."""
-    if spec == "auto":
-        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
-    if spec == "cpu":
-        return torch.device("cpu")
-    if spec == "cuda" or spec.startswith("cuda:"):
-        if not torch.cuda.is_available():
-            raise CattrajError(f"--device {spec}: no CUDA GPU is available here (use --device cpu or auto)")
-        try:
-            dev = torch.device(spec)
-        except RuntimeError:
-            raise CattrajError(f"--device {spec!r}: not a device name (cuda or cuda:N)") from None
-        if dev.index is not None and dev.index >= torch.cuda.device_count():
-            raise CattrajError(f"--device {spec}: only {torch.cuda.device_count()} GPU(s) here")
-        return dev
-    raise CattrajError(f"--device {spec!r}: expected auto, cpu or cuda")
-
-
-def log_paths(logs_dir: Path | str) -> list[Path]:
-    """The ``*.mcap`` logs of a folder, sorted; CattrajError for a missing folder or one without logs."""
-    root = Path(logs_dir)
-    if not root.is_dir():
-        raise CattrajError(f"log folder {root} does not exist or is not a folder")
-    paths = sorted(root.glob("*.mcap"))
-    if not paths:
-        raise CattrajError(f"no logs (*.mcap) in {root}")
-    return paths
 
 
 def splits_present(logs_dir: Path | str) -> dict[str, tuple[int, int]]:

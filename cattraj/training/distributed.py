@@ -16,6 +16,7 @@ from typing import Any
 import torch
 import torch.distributed as dist
 
+from cattraj.devices import resolve_device
 from cattraj.errors import CattrajError
 
 
@@ -27,32 +28,6 @@ def _env_int(name: str, default: int) -> int:
         return int(raw)
     except ValueError:
         raise CattrajError(f"environment variable {name}={raw!r} is not an integer (set by torchrun)") from None
-
-
-def resolve_device(spec: str, local_rank: int = 0) -> torch.device:
-    """``auto`` -> ``cuda:LOCAL_RANK`` when a GPU is available, else cpu; ``cpu``; ``cuda`` / ``cuda:N``.
-
-    Raises:
-        CattrajError: an unknown spec, or cuda without a (that) GPU.
-    """
-    if spec == "cpu":
-        return torch.device("cpu")
-    if spec == "auto":
-        if not torch.cuda.is_available():
-            return torch.device("cpu")
-        spec = "cuda"
-    if spec == "cuda" or spec.startswith("cuda:"):
-        if not torch.cuda.is_available():
-            raise CattrajError(f"--device {spec}: no CUDA GPU is available here (use --device cpu or auto)")
-        try:
-            dev = torch.device(spec)
-        except RuntimeError:
-            raise CattrajError(f"--device {spec!r}: not a device name (cuda or cuda:N)") from None
-        index = dev.index if dev.index is not None else local_rank
-        if index >= torch.cuda.device_count():
-            raise CattrajError(f"--device {spec}: GPU {index} asked for, {torch.cuda.device_count()} here")
-        return torch.device("cuda", index)
-    raise CattrajError(f"--device {spec!r}: expected auto, cpu or cuda")
 
 
 @dataclass
