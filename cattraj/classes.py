@@ -75,3 +75,17 @@ def class_of_category(category: str) -> str:
 def class_id_of_category(category: str) -> int:
     """The class id (index into :data:`CLASS_GROUPS`) of a nuScenes category name."""
     return CLASS_INDEX[class_of_category(category)]
+
+
+#: RGB (0-255) of every class group, in ``CLASS_GROUPS`` order: one palette for the Foxglove viewer
+#: topics of the logs (:mod:`cattraj.logformat_viewer`) and the Rerun views and plots (:mod:`viz.style`).
+CLASS_COLORS: dict[str, tuple[int, int, int]] = {
+    "car": (52, 152, 219),
+    "truck": (155, 89, 182),
+    "bus": (230, 126, 34),
+    "motorcycle": (26, 188, 156),
+    "bicycle": (46, 204, 113),
+    "pedestrian": (241, 196, 15),
+    "static": (149, 165, 166),
+    "other": (189, 195, 199),
+}

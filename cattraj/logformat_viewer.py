@@ -38,7 +38,7 @@ from foxglove_schemas_protobuf.Vector3_pb2 import Vector3
 from google.protobuf.timestamp_pb2 import Timestamp
 from mcap_protobuf.schema import build_file_descriptor_set
 
-from cattraj.classes import class_of_category
+from cattraj.classes import CLASS_COLORS, class_of_category  # noqa: F401  (CLASS_COLORS re-exported)
 from cattraj.scene import Lane, MapLayers
 
 TOPIC_TF = "/tf"
@@ -56,18 +56,6 @@ VIEWER_TOPICS: dict[str, type] = {
     TOPIC_LANES: SceneUpdate,
 }
 
-#: RGB (0-255) of every class group (``cattraj.classes.CLASS_GROUPS``) and of the grid's layers: the same values as ``viz.style`` (which ``cattraj`` may not import), so that Foxglove and
-#: the Rerun views agree; ``tests/test_scene_plot.py`` checks that the two stay equal.
-CLASS_COLORS: dict[str, tuple[int, int, int]] = {
-    "car": (52, 152, 219),
-    "truck": (155, 89, 182),
-    "bus": (230, 126, 34),
-    "motorcycle": (26, 188, 156),
-    "bicycle": (46, 204, 113),
-    "pedestrian": (241, 196, 15),
-    "static": (149, 165, 166),
-    "other": (189, 195, 199),
-}
 #: RGB of the map layers in the ``/map`` grid, painted in this order (later ones on top).
 GRID_LAYER_COLORS: dict[str, tuple[int, int, int]] = {
     "drivable_area": (90, 90, 90),

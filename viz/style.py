@@ -9,19 +9,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from cattraj.classes import CLASS_GROUPS
+from cattraj.classes import CLASS_COLORS, CLASS_GROUPS  # noqa: F401  (CLASS_COLORS re-exported)
 
-#: RGB per class group, in ``CLASS_GROUPS`` order.
-CLASS_COLORS: dict[str, tuple[int, int, int]] = {
-    "car": (52, 152, 219),
-    "truck": (155, 89, 182),
-    "bus": (230, 126, 34),
-    "motorcycle": (26, 188, 156),
-    "bicycle": (46, 204, 113),
-    "pedestrian": (241, 196, 15),
-    "static": (149, 165, 166),
-    "other": (189, 195, 199),
-}
 #: The ego vehicle's class id in the annotation context (after the class groups).
 EGO_CLASS_ID: int = len(CLASS_GROUPS)
 EGO_COLOR: tuple[int, int, int] = (231, 76, 60)
