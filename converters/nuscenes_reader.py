@@ -8,7 +8,9 @@ reverse index over a whole table is built.
 
 Every problem a user can fix raises :class:`~cattraj.errors.CattrajError` naming the file, table,
 field and token: a missing dataroot / version folder / table, malformed JSON (file, line, column),
-a dangling token, an unknown scene, a non-finite or badly shaped number, an unknown location.
+a dangling or duplicate token, an unknown scene, a non-finite or badly shaped number, an unknown
+location, and prev/next chains that are broken, cyclic, out of time order or cross scenes
+(``converters.nuscenes_chains``).
 
 Frames: translations and rotations are copied unchanged, i.e. global (map) frame, metres,
 quaternions in (w, x, y, z) order.
@@ -30,6 +32,7 @@ from typing import Any
 import numpy as np
 
 from cattraj.errors import CattrajError
+from converters.nuscenes_chains import check_annotation_chains, check_sample_chain
 
 #: The 13 tables of a nuScenes version folder.
 ALL_TABLES: tuple[str, ...] = (
@@ -400,11 +403,14 @@ def read_scenes(dataroot: Path, version: str, scene_names: list[str] | None = No
         log_tok = _str_field(rec, "scene", "log_token", i)
         if log_tok not in logs:
             raise _dangling("scene", rec, "log_token", log_tok, "log")
+        if tok in scene_tok_to_idx:
+            raise CattrajError(f"scene.json: token {tok} appears twice")
         scene_tok_to_idx[tok] = i
     bufs = {i: _SceneBuf() for i in wanted}
 
     # sample: token -> (scene, position in the scene's buffer) for every sample, to check references.
     sample_scene: dict[str, tuple[int, int]] = {}
+    sample_links: dict[str, tuple[str, str]] = {}  # (prev, next) of the wanted scenes' samples
     for i, rec in enumerate(iter_json_array(table("sample"))):
         tok = _str_field(rec, "sample", "token", i)
         scene_tok = _str_field(rec, "sample", "scene_token", i)
@@ -413,9 +419,14 @@ def read_scenes(dataroot: Path, version: str, scene_names: list[str] | None = No
             raise _dangling("sample", rec, "scene_token", scene_tok, "scene")
         ts = _int_field(rec, "sample", "timestamp", i)
         buf = bufs.get(si)
+        if tok in sample_scene:
+            raise CattrajError(f"sample.json: token {tok} appears twice")
         sample_scene[tok] = (si, len(buf.samples) if buf is not None else -1)
         if buf is not None:
             buf.samples.append((ts, i, tok))
+            sample_links[tok] = (rec.get("prev") or "", rec.get("next") or "")
+    for si in wanted:
+        check_sample_chain(scene_recs[si], bufs[si].samples, sample_links, sample_scene, all_names)
 
     # sample_data: only LIDAR_TOP key frames of wanted samples are kept (sample -> ego_pose token).
     T = "sample_data"
@@ -440,6 +451,8 @@ def read_scenes(dataroot: Path, version: str, scene_names: list[str] | None = No
     for i, rec in enumerate(iter_json_array(table("ego_pose"))):
         tok = rec.get("token")
         if type(tok) is str and tok in ego_needed:
+            if tok in ego_poses:
+                raise CattrajError(f"ego_pose.json: token {tok} appears twice")
             ego_poses[tok] = (_vec(rec, "ego_pose", "translation", 3, i),
                               _vec(rec, "ego_pose", "rotation", 4, i))
     for tok, samp in ego_needed.items():
@@ -580,6 +593,9 @@ def _build_payload(dataroot: Path, version: str, scene_rec: dict, location: str,
                                f"of scene {name}")
         return out
 
+    ann_instance = np.searchsorted(uniq, inst_tab).astype(np.int32)
+    ann_prev, ann_next = links(1, "prev"), links(2, "next")
+    check_annotation_chains(tokens, ann_sample[perm], ann_instance, ann_prev, ann_next, name)
     inst_local = {inst_tokens[t]: k for k, t in enumerate(uniq)}
     pred = []
     for tok in pred_tokens:
@@ -598,12 +614,12 @@ def _build_payload(dataroot: Path, version: str, scene_rec: dict, location: str,
         instance_categories=tuple(inst_cats[t] for t in uniq),
         ann_tokens=tokens,
         ann_sample=ann_sample[perm].astype(np.int32),
-        ann_instance=np.searchsorted(uniq, inst_tab).astype(np.int32),
+        ann_instance=ann_instance,
         ann_translation=np.ascontiguousarray(num[:, 0:3]),
         ann_size=np.ascontiguousarray(num[:, 3:6]),
         ann_rotation=np.ascontiguousarray(num[:, 6:10]),
-        ann_prev=links(1, "prev"),
-        ann_next=links(2, "next"),
+        ann_prev=ann_prev,
+        ann_next=ann_next,
         ann_visibility=take(buf.meta[0::2]),
         ann_attributes=take(buf.meta[1::2]),
         ann_num_lidar_pts=ints[perm, 2].astype(np.int32),

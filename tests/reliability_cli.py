@@ -1,0 +1,119 @@
+"""Running ``cattraj`` the way a user does, for the bad-input reliability tests.
+
+:func:`cli` calls :func:`cattraj.cli.main` in process with ``sys.argv`` set and stdout / stderr
+captured: the same code path as the console script (``main`` turns a CattrajError into one line and
+``sys.exit(2)``), at a fraction of an interpreter start. A SIGALRM timer turns a hang into a test
+failure. :func:`cli_subprocess` runs the real console entry point in a fresh interpreter, for the
+few cases that check a true process exit status and stderr.
+
+:func:`assert_refused` is the bad-input contract of issue #7: exit code 2, nothing on stdout,
+exactly one line on stderr, starting ``error:``, naming the file and the problem, no traceback, and
+no output file left behind.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import signal
+import subprocess
+import sys
+from collections.abc import Iterable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+class Hang(BaseException):
+    """Raised by the alarm when a command runs past its timeout (BaseException: main() must not
+    swallow it)."""
+
+
+@dataclass(frozen=True)
+class Result:
+    code: int
+    stdout: str
+    stderr: str
+
+
+def cli(*args: object, timeout: int = 60) -> Result:
+    """``cattraj <args>`` in process; a run longer than ``timeout`` seconds raises :class:`Hang`."""
+    from cattraj.cli import main
+
+    out, err = io.StringIO(), io.StringIO()
+    argv = sys.argv
+
+    def _alarm(signum, frame):  # noqa: ANN001
+        raise Hang(f"cattraj {' '.join(map(str, args))} ran past {timeout} s")
+
+    old = signal.signal(signal.SIGALRM, _alarm)
+    signal.alarm(timeout)
+    code = 0
+    try:
+        sys.argv = ["cattraj", *map(str, args)]
+        with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
+            try:
+                main()
+            except SystemExit as ex:
+                code = ex.code if isinstance(ex.code, int) else (0 if ex.code is None else 1)
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, old)
+        sys.argv = argv
+    return Result(code, out.getvalue(), err.getvalue())
+
+
+def cli_subprocess(*args: object, timeout: int = 120) -> Result:
+    """``cattraj <args>`` as a real process (the console entry point); a hang fails the test."""
+    exe = ROOT / ".venv" / "bin" / "cattraj"
+    cmd = [str(exe)] if exe.exists() else [sys.executable, "-c", "from cattraj.cli import main; main()"]
+    res = subprocess.run(cmd + [str(a) for a in args], capture_output=True, text=True, cwd=ROOT,
+                         timeout=timeout)
+    return Result(res.returncode, res.stdout, res.stderr)
+
+
+def files_under(paths: Iterable[Path]) -> list[Path]:
+    """Every file at or under ``paths`` (hidden temporary files included)."""
+    found: list[Path] = []
+    for p in paths:
+        p = Path(p)
+        if p.is_file():
+            found.append(p)
+        elif p.is_dir():
+            found += [q for q in p.rglob("*") if q.is_file()]
+    return found
+
+
+def refusal_problem(res: Result, needles: Sequence[str], outputs: Iterable[Path] = (),
+                    scratch: Iterable[Path] = ()) -> str:
+    """"" when ``res`` meets the bad-input contract, else what is wrong (for counting and messages).
+
+    Args:
+        needles: fragments the one error line must contain (the file's name, the problem).
+        outputs: paths a command would write; none may exist afterwards.
+        scratch: folders that must hold no file afterwards (no temporary file left either).
+    """
+    lines = res.stderr.strip().splitlines()
+    if res.code != 2:
+        return f"exit code {res.code}, expected 2; stderr {res.stderr[-600:]!r}"
+    if "Traceback" in res.stderr:
+        return f"a traceback without --debug: {res.stderr[-600:]!r}"
+    if len(lines) != 1 or not lines[0].startswith("error: "):
+        return f"stderr is not one 'error:' line: {res.stderr[-600:]!r}"
+    if res.stdout:
+        return f"stdout is not empty: {res.stdout[:300]!r}"
+    missing = [n for n in needles if n not in lines[0]]
+    if missing:
+        return f"the error line lacks {missing}: {lines[0]!r}"
+    left = [p for p in outputs if Path(p).exists()] + files_under(scratch)
+    if left:
+        return f"output left behind: {left[:5]}"
+    return ""
+
+
+def assert_refused(res: Result, needles: Sequence[str], outputs: Iterable[Path] = (),
+                   scratch: Iterable[Path] = ()) -> None:
+    """Fail unless ``res`` meets the bad-input contract (see :func:`refusal_problem`)."""
+    problem = refusal_problem(res, needles, outputs, scratch)
+    assert not problem, problem
