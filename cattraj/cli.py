@@ -199,6 +199,24 @@ def models_cmd() -> None:
         typer.echo(f"{name:<{width}}  {description}")
 
 
+@app.command("anchors")
+def anchors_cmd(
+    logs: Path = typer.Argument(..., help="Folder of cattraj .mcap logs (one per scene)."),
+    split: Optional[str] = typer.Option(None, "--split", help="Split whose targets' futures are clustered "
+                                        "(e.g. train or mini_train)."),
+    k: int = typer.Option(16, "--k", help="Number of anchors (Multipath's model.num_modes)."),
+    out: Path = typer.Option(..., "--out", help="Anchors file to write (.npz, with its provenance)."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the k-means++ initialisation."),
+    targets: str = typer.Option("split", "--targets", help="split (the split's challenge targets), moving "
+                                "or all (by rule; --split then filters scenes)."),
+    limit: Optional[int] = typer.Option(None, "--limit", help="Only the first N targets."),
+) -> None:
+    """Build Multipath's anchors: k-means of the training futures, saved with their provenance."""
+    from cattraj.models.anchors import run_anchors
+
+    run_anchors(logs=logs, split=split, k=k, out=out, seed=seed, targets=targets, limit=limit)
+
+
 def main() -> None:
     """Console-script entry point."""
     try:

@@ -113,6 +113,51 @@ class BaselineHeadConfig:
 
 
 @dataclass(frozen=True)
+class MultipathConfig:
+    """Multipath (Chai et al. 2019): K = ``model.num_modes`` fixed anchors, offsets per anchor."""
+
+    #: An anchors file from ``cattraj anchors`` (``.npz``: k-means of training futures, with its
+    #: provenance); None builds data-free stand-in anchors (k-means of kinematic candidates).
+    anchors: Optional[str] = None
+    #: Seed of the k-means of the data-free stand-in anchors.
+    seed: int = 0
+    #: Standard deviations (metres) are ``exp(log_sigma)`` clamped to at least this.
+    min_sigma: float = field(default=0.05, metadata=_range(1e-4))
+
+
+@dataclass(frozen=True)
+class MHAJAMConfig:
+    """MHA-JAM (Messaoud et al. 2021): per-mode attention heads over the joint agent-map grid."""
+
+    #: The map feature grid is ``grid x grid`` cells over the raster window (adaptive pooling).
+    grid: int = field(default=8, metadata=_range(1, 64))
+    #: Width of the joint cell features after the 1x1 projection of [map feature, neighbours].
+    map_channels: int = field(default=64, metadata=_range(1))
+    #: Attention heads per output mode (one head group per mode), and each head's width.
+    heads_per_mode: int = field(default=2, metadata=_range(1, 16))
+    head_dim: int = field(default=32, metadata=_range(1))
+    #: The raster window (metres) the grid covers; must match the experiment's ``raster`` section.
+    ahead: float = field(default=40.0, metadata=_range(0.0))
+    behind: float = field(default=10.0, metadata=_range(0.0))
+    left: float = field(default=25.0, metadata=_range(0.0))
+    right: float = field(default=25.0, metadata=_range(0.0))
+    #: Hidden width of the shared LSTM decoder.
+    decoder_hidden: int = field(default=128, metadata=_range(1))
+
+
+@dataclass(frozen=True)
+class TrajectronConfig:
+    """Trajectron++-style CVAE (Salzmann et al. 2020); the discrete latent has ``model.num_modes`` values."""
+
+    #: Width of the node-history LSTM, the per-class edge LSTMs, the future encoder and the GRU decoder.
+    hidden: int = field(default=64, metadata=_range(1))
+    #: Width of the map CNN's output vector.
+    map_dim: int = field(default=32, metadata=_range(1))
+    #: Standard deviations of the per-step control noise are ``exp(log_sigma)`` clamped to at least this.
+    min_sigma: float = field(default=0.05, metadata=_range(1e-4))
+
+
+@dataclass(frozen=True)
 class ModelConfig:
     """Which registered model to build (``arch``) and its hyperparameters."""
 
@@ -125,17 +170,23 @@ class ModelConfig:
     #: O = (class one-hot, length, width) of the target in the context vector (eq. 8).
     target_properties: bool = True
     baseline: BaselineHeadConfig = BaselineHeadConfig()
+    multipath: MultipathConfig = MultipathConfig()
+    mha_jam: MHAJAMConfig = MHAJAMConfig()
+    trajectron: TrajectronConfig = TrajectronConfig()
 
 
 @dataclass(frozen=True)
 class LossConfig:
-    """Training loss: ``mtp`` (devkit MTPLoss), ``mtp_min_ade`` (no angle gating) or ``covernet``."""
+    """Training loss: ``mtp`` (devkit MTPLoss), ``mtp_min_ade`` (no angle gating), ``covernet``,
+    ``multipath`` (anchor classification + Gaussian offset NLL) or ``trajectron`` (discrete-latent ELBO)."""
 
-    name: Literal["mtp", "mtp_min_ade", "covernet"] = "mtp"
+    name: Literal["mtp", "mtp_min_ade", "covernet", "multipath", "trajectron"] = "mtp"
     regression_weight: float = field(default=1.0, metadata=_range(0.0))
     angle_threshold_deg: float = field(default=5.0, metadata=_range(0.0, 180.0))
     #: Seed of the generator that draws the random mode when no mode is within the angle.
     seed: int = 0
+    #: ``trajectron``: weight beta of KL(q(z|x,y) || p(z|x)) in the ELBO.
+    kl_weight: float = field(default=1.0, metadata=_range(0.0))
 
 
 @dataclass(frozen=True)

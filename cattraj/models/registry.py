@@ -21,7 +21,8 @@ Builder = Callable[..., nn.Module]
 
 #: Modules whose import registers the built-in models.
 _BUILTIN_MODULES = ("cattraj.models.cat", "cattraj.models.mtp", "cattraj.models.covernet",
-                    "cattraj.models.physics_entries")
+                    "cattraj.models.physics_entries", "cattraj.models.multipath", "cattraj.models.mha_jam",
+                    "cattraj.models.trajectron")
 
 
 @dataclass(frozen=True)

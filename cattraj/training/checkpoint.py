@@ -221,6 +221,8 @@ def build_from_checkpoint(ckpt: dict[str, Any], source: str = "checkpoint") -> t
     kwargs: dict[str, Any] = {}
     if config.model.arch == "covernet" and "trajectory_set" in state:
         kwargs["trajectory_set"] = state["trajectory_set"]  # the set trained with, not the config's
+    if config.model.arch == "multipath" and "anchors" in state:
+        kwargs["anchors"] = state["anchors"]  # the anchors trained with: the anchors file is not needed
     model = build_model(config, **kwargs)
     expected = model.state_dict()
     missing = sorted(set(expected) - set(state))
