@@ -319,6 +319,12 @@ def _check_channel(ch: Channel, schemas: dict[int, Schema], path: Path) -> str |
     return topic
 
 
+def check_channels(summary: Any, path: Path) -> None:
+    """Check the schema of every known channel listed in an MCAP summary (no message is read)."""
+    for cid in sorted(summary.channels):
+        _check_channel(summary.channels[cid], summary.schemas, path)
+
+
 def _decode_sample(parts: dict[str, bytes], index: int, log_time: int, scene_token: str,
                    path: Path) -> SampleRecord:
     w = f"{path}: {TOPIC_SAMPLE} message of sample {index}"

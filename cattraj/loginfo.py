@@ -1,6 +1,6 @@
 """``cattraj info LOG.mcap``: what a log holds, from its metadata, attachments and MCAP summary.
 
-No message is decoded: counts come from the log's ``cattraj.scene`` metadata (checked against the
+No message is decoded (but every known channel's schema is checked): counts come from the log's ``cattraj.scene`` metadata (checked against the
 messages when the log is read in full) and the MCAP statistics record.
 """
 
@@ -14,6 +14,7 @@ from typing import Any
 from cattraj.classes import CLASS_GROUPS, class_of_category
 from cattraj.logformat import read_header
 from cattraj.logformat_container import check_complete, read_bytes, read_summary
+from cattraj.logformat_decode import check_channels
 
 
 def log_info(path: Path) -> dict[str, Any]:
@@ -28,13 +29,15 @@ def log_info(path: Path) -> dict[str, Any]:
     lanes, canvas size), ``splits``, ``prediction_tokens`` (a count), ``provenance``.
 
     Raises:
-        CattrajError: the file is missing, truncated, corrupt, foreign or of an unknown version.
+        CattrajError: the file is missing, truncated, corrupt, foreign or of an unknown version, or a
+            known topic has a foreign schema.
     """
     path = Path(path)
     header = read_header(path)
     data = read_bytes(path)
     check_complete(data, path)
     summary, _ = read_summary(data, path)
+    check_channels(summary, path)
     counts = dict(summary.statistics.channel_message_counts) if summary.statistics else {}
     topics: dict[str, int] = {}
     for cid, channel in sorted(summary.channels.items()):
