@@ -22,6 +22,9 @@ from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+import typer
+import typer.main
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -37,8 +40,26 @@ class Result:
     stderr: str
 
 
+_CLICK_COMMANDS: dict[int, object] = {}
+
+
+def _cached_get_command(typer_instance):  # noqa: ANN001, ANN202
+    """typer builds the click command anew on every call (~40 ms here); build it once."""
+    key = id(typer_instance)
+    if key not in _CLICK_COMMANDS:
+        _CLICK_COMMANDS[key] = _ORIGINAL_GET_COMMAND(typer_instance)
+    return _CLICK_COMMANDS[key]
+
+
+_ORIGINAL_GET_COMMAND = typer.main.get_command
+
+
 def cli(*args: object, timeout: int = 60) -> Result:
-    """``cattraj <args>`` in process; a run longer than ``timeout`` seconds raises :class:`Hang`."""
+    """``cattraj <args>`` in process; a run longer than ``timeout`` seconds raises :class:`Hang`.
+
+    Exactly ``cattraj.cli.main()``, except that typer's click command is built once and reused
+    (click commands keep no state between invocations).
+    """
     from cattraj.cli import main
 
     out, err = io.StringIO(), io.StringIO()
@@ -50,6 +71,7 @@ def cli(*args: object, timeout: int = 60) -> Result:
     old = signal.signal(signal.SIGALRM, _alarm)
     signal.alarm(timeout)
     code = 0
+    typer.main.get_command = _cached_get_command
     try:
         sys.argv = ["cattraj", *map(str, args)]
         with contextlib.redirect_stdout(out), contextlib.redirect_stderr(err):
@@ -59,6 +81,7 @@ def cli(*args: object, timeout: int = 60) -> Result:
                 code = ex.code if isinstance(ex.code, int) else (0 if ex.code is None else 1)
     finally:
         signal.alarm(0)
+        typer.main.get_command = _ORIGINAL_GET_COMMAND
         signal.signal(signal.SIGALRM, old)
         sys.argv = argv
     return Result(code, out.getvalue(), err.getvalue())
