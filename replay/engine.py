@@ -1,6 +1,7 @@
 """The replay engine: streams a log in time order through a predictor, paced by the log's clock.
 
-Per sample ``t`` (stages timed by :class:`replay.timing.StageTimer`):
+Per sample ``t`` (stages timed by :class:`replay.timing.StageTimer`; with ``ReplayOptions.pipeline``,
+steps 1 and 3 of sample ``t + 1`` run in a background thread while steps 4-6 of ``t`` run):
 
 1. **decode**: the next sample is read from the log (``iter_samples``) and added to the log so far;
 2. the clock waits until ``t`` is due (``--rate``), measuring lag when the replay is behind;
@@ -17,7 +18,8 @@ from __future__ import annotations
 
 import time
 import sys
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
+from typing import Any
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -33,6 +35,7 @@ from replay.batching import (InputAssembler, ModelResult, check_compatible, pred
                              predictor_uses_future, run_model)
 from replay.clock import ReplayClock
 from replay.frames import LogSoFar, agents_frame, check_prefix
+from replay.pipeline import Prefetcher
 from replay.scoring import Scorer, concat_metrics
 from replay.sinks.base import RunInfo, Sink
 from replay.targeting import TargetPlan
@@ -61,6 +64,12 @@ class ReplayOptions:
         model_name: how the model is named in the recording id (default: the predictor's ``name``).
         model_spec: the ``--model`` argument, as ``cattraj eval`` names the model in metrics.json
             (default: ``model_name``).
+        pipeline: decode and assemble sample ``t + 1`` in a background thread while the model,
+            scoring and sinks handle sample ``t`` (:class:`replay.pipeline.Prefetcher`); the
+            results are the same as without it (one sample at a time in one thread). None (the
+            default): on when the model runs on CUDA (the GPU works while the thread assembles);
+            off on the CPU, where both stages are Python code sharing one interpreter lock and
+            the thread measured no faster (``docs/performance.md``).
     """
 
     rate: float = 1.0
@@ -72,6 +81,20 @@ class ReplayOptions:
     run_name: str = "replay"
     model_name: str | None = None
     model_spec: str | None = None
+    pipeline: bool | None = None
+
+
+@dataclass
+class _Prepared:
+    """One sample decoded and assembled, ready for the model (``batch`` None without targets)."""
+
+    rec: Any
+    past: Scene
+    anns: list[int]
+    agents: Any
+    samples: list
+    batch: Any
+    stage_ms: dict[str, float]
 
 
 @dataclass
@@ -178,14 +201,50 @@ class ReplayEngine:
                 "cattraj": cattraj.__version__, "torch": torch.__version__,
                 "targets": plan.mode, "split": plan.split or "", "rate": f"{self.options.rate:g}"}
 
+    def _frames(self, header: LogHeader, full: Scene, plan: TargetPlan, first: int, last: int,
+                stream: Iterator, rec: object | None, fetch_ms: float) -> Iterator[_Prepared]:
+        """Decode each sample up to ``last`` and, from ``first`` on, assemble its inputs (log so far only)."""
+        assembler = InputAssembler(predictor_sample_config(self.predictor))
+        uses_future = predictor_uses_future(self.predictor)
+        so_far = LogSoFar(header)
+        while rec is not None and rec.index <= last:
+            t_dec = time.perf_counter()
+            so_far.append(rec)
+            past = so_far.scene()
+            check_prefix(past, full)
+            dec_ms = fetch_ms + (time.perf_counter() - t_dec) * 1e3
+            if rec.index >= first:
+                yield self._prepare(rec, past, full, plan, assembler, uses_future, dec_ms)
+            t_fetch = time.perf_counter()
+            rec = next(stream, None)
+            fetch_ms = (time.perf_counter() - t_fetch) * 1e3
+
+    def _prepare(self, rec: object, past: Scene, full: Scene, plan: TargetPlan, assembler: InputAssembler,
+                 uses_future: bool, dec_ms: float) -> _Prepared:
+        """Stages decode (already timed), assemble and raster of one sample, timed apart."""
+        timer = StageTimer()
+        timer.add("decode", dec_ms)
+        s = int(rec.index)  # type: ignore[attr-defined]
+        with timer.stage("assemble"):
+            anns = plan.targets(past, s)
+            agents = agents_frame(past, s)
+        with timer.stage("raster"):
+            rasters = assembler.rasters(past, s, anns)
+        samples, batch = [], None
+        if anns:
+            with timer.stage("assemble"):
+                samples = assembler.samples(past, anns, rasters)
+                batch = SampleBuilder.collate(samples)
+                if uses_future:
+                    batch.future, batch.future_mask = assembler.true_future(full, anns)
+        return _Prepared(rec=rec, past=past, anns=anns, agents=agents, samples=samples, batch=batch,
+                         stage_ms=dict(timer.current))
+
     def _loop(self, header: LogHeader, full: Scene, plan: TargetPlan, first: int, last: int) -> ReplayResult:
         opts = self.options
         clock = ReplayClock(opts.rate)
         timer = StageTimer()
         scorer = Scorer(full)
-        assembler = InputAssembler(predictor_sample_config(self.predictor))
-        uses_future = predictor_uses_future(self.predictor)
-        so_far = LogSoFar(header)
         frames: list[SampleFrame] = []
         parts: list[SampleMetrics] = []
         n_samples = n_targets = n_scored = 0
@@ -195,15 +254,13 @@ class ReplayEngine:
         t_open = time.perf_counter()
         rec = next(stream, None)  # verifies the whole file first: counted as startup, not decode
         startup_s = time.perf_counter() - t_open
-        fetch_ms = 0.0
-        while rec is not None and rec.index <= last:
-            t_dec = time.perf_counter()
-            so_far.append(rec)
-            past = so_far.scene()
-            check_prefix(past, full)
-            dec_ms = fetch_ms + (time.perf_counter() - t_dec) * 1e3
-            s = rec.index
-            if s >= first:
+        produced = self._frames(header, full, plan, first, last, stream, rec, 0.0)
+        pipelined = opts.pipeline if opts.pipeline is not None else self.device.type == "cuda"
+        prepared = Prefetcher(produced) if pipelined else produced
+        try:
+            for item in prepared:
+                rec = item.rec
+                s = rec.index
                 lag_ms, late = clock.wait(rec.timestamp_us)
                 if late and lag_ms >= warned_lag_ms + LAG_WARN_STEP_MS:
                     warned_lag_ms = lag_ms
@@ -212,8 +269,9 @@ class ReplayEngine:
                                "does not keep up")
                 if t_start is None:
                     t_start = time.perf_counter()
-                timer.add("decode", dec_ms)
-                frame, records = self._sample(past, full, plan, scorer, assembler, uses_future, s, timer)
+                for name, ms in item.stage_ms.items():
+                    timer.add(name, ms)
+                frame, records = self._sample(item, full, plan, scorer, timer)
                 frame.lag_ms, frame.late = lag_ms, late
                 frame.timings_ms = dict(timer.current)
                 with timer.stage("logging"):
@@ -228,9 +286,9 @@ class ReplayEngine:
                     parts.append(records)
                 if self.keep_frames:
                     frames.append(frame)
-            t_fetch = time.perf_counter()
-            rec = next(stream, None)
-            fetch_ms = (time.perf_counter() - t_fetch) * 1e3
+        finally:
+            if isinstance(prepared, Prefetcher):
+                prepared.close()
         if n_samples == 0:
             raise CattrajError(f"{self.log_path}: no sample was replayed")
         ts = np.asarray(full.timestamps_us[first:last + 1], np.int64)
@@ -247,29 +305,21 @@ class ReplayEngine:
             max_lag_ms=st.max_lag_ms, device=str(self.device), metrics=metrics, startup_s=startup_s)
         return ReplayResult(summary=summary, records=recs, frames=frames)
 
-    def _sample(self, past: Scene, full: Scene, plan: TargetPlan, scorer: Scorer, assembler: InputAssembler,
-                uses_future: bool, s: int, timer: StageTimer) -> tuple[SampleFrame, SampleMetrics | None]:
-        with timer.stage("assemble"):
-            anns = plan.targets(past, s)
-            agents = agents_frame(past, s)
-        with timer.stage("raster"):
-            rasters = assembler.rasters(past, s, anns)
+    def _sample(self, item: _Prepared, full: Scene, plan: TargetPlan, scorer: Scorer,
+                timer: StageTimer) -> tuple[SampleFrame, SampleMetrics | None]:
+        """Stages model and score of one assembled sample, and its frame."""
+        past, s, anns = item.past, int(item.rec.index), item.anns
         targets: list[TargetFrame] = []
         records = None
         if anns:
-            with timer.stage("assemble"):
-                samples = assembler.samples(past, anns, rasters)
-                batch = SampleBuilder.collate(samples)
-                if uses_future:
-                    batch.future, batch.future_mask = assembler.true_future(full, anns)
             with timer.stage("model"):
-                result = run_model(self.predictor, batch, self.device, self.options.max_batch)
+                result = run_model(self.predictor, item.batch, self.device, self.options.max_batch)
             with timer.stage("score"):
-                targets, records = self._score(past, full, plan, scorer, anns, samples, result)
+                targets, records = self._score(past, full, plan, scorer, anns, item.samples, result)
         frame = SampleFrame(
             sample_index=s, sample_token=past.sample_tokens[s], timestamp_us=int(past.timestamps_us[s]),
             ego_translation=np.asarray(past.ego_translation[s], np.float64), ego_yaw=float(past.ego_yaw[s]),
-            agents=agents, targets=targets, running=scorer.running())
+            agents=item.agents, targets=targets, running=scorer.running())
         return frame, records
 
     def _score(self, past: Scene, full: Scene, plan: TargetPlan, scorer: Scorer, anns: list[int],
