@@ -100,7 +100,8 @@ class MHAJAM(nn.Module):
         B, N, S, F = batch.nbr_hist.shape
         h0 = self.encoder(batch.target_hist, batch.target_hist_mask)  # (B, D)
         nbr_valid = batch.nbr_hist_mask & batch.nbr_mask.unsqueeze(-1)
-        hn = self.encoder(batch.nbr_hist.reshape(B * N, S, F), nbr_valid.reshape(B * N, S)).view(B, N, -1)
+        hn = self.encoder(batch.nbr_hist.reshape(B * N, S, F), nbr_valid.reshape(B * N, S))
+        hn = hn.view(B, N, self.encoder.out_dim)
         cell, inside = grid_cells(batch.nbr_pos, G, mc.ahead, mc.behind, mc.left, mc.right)
         present = inside & batch.nbr_mask
         social = hn.new_zeros(B, G * G, hn.shape[-1])

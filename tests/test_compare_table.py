@@ -1,0 +1,66 @@
+"""scripts/compare_table.py end to end on the session's synthetic logs, at smoke size."""
+
+from __future__ import annotations
+
+import csv
+import importlib.util
+import json
+import math
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _script():
+    spec = importlib.util.spec_from_file_location("compare_table", ROOT / "scripts" / "compare_table.py")
+    module = importlib.util.module_from_spec(spec)
+    sys.modules["compare_table"] = module  # dataclasses look their module up while the class is built
+    spec.loader.exec_module(module)
+    return module
+
+
+@pytest.mark.slow
+def test_table_end_to_end(synth_logs: Path, tmp_path: Path, capsys) -> None:
+    from training_helpers import small_log_folder
+
+    table = _script()
+    logs = small_log_folder(synth_logs, tmp_path / "logs")
+    out = tmp_path / "table"
+    configs = ["configs/baselines/cv.yaml", "configs/baselines/multipath_small.yaml",
+               "configs/baselines/trajectron_small.yaml"]
+    argv = [str(logs), "--out", str(out), "--train-split", "mini_train", "--eval-split", "mini_val",
+            "--small", "--max-steps", "2", "--train-limit", "16", "--batch-size", "8", "--workers", "0",
+            "--device", "cpu", "--threads", "1", "--set", "raster.size=32", "--set", "data.max_neighbours=4"]
+    for c in configs:
+        argv += ["--config", str(ROOT / c)]
+    assert table.main(argv) == 0
+    md = (out / "comparison.md").read_text()
+    header = "| Model | targets | MinADE_1 | MinADE_5 | MinFDE_1 | MinFDE_5 | MissRate_5 | OffRoadRate |"
+    assert header in md and "## Per class" in md
+    rows = list(csv.DictReader((out / "comparison.csv").open()))
+    names = ["baseline_cv", "baseline_multipath_small", "baseline_trajectron_small"]
+    assert [r["model"] for r in rows if r["scope"] == "overall"] == names
+    # Every value is the evaluation's own metrics.json value (the table copies, never computes).
+    for r in rows:
+        metrics = json.loads((out / "eval" / r["model"] / "metrics.json").read_text())
+        src = metrics if r["scope"] == "overall" else metrics["per_class"][r["scope"]]
+        assert int(r["targets"]) == src["num_samples"] > 0
+        for col, key in table.COLUMNS:
+            assert math.isclose(float(r[col]), float(src[key]), rel_tol=1e-12), (r["model"], col)
+        assert f"| {r['model']} |" in md
+    overall = {r["model"]: r for r in rows if r["scope"] == "overall"}
+    assert len({overall[n]["targets"] for n in names}) == 1  # one dataset, one evaluation
+    # cv has one mode: its K=1 and K=5 numbers coincide; the trained models have several modes.
+    assert overall["baseline_cv"]["MinADE_1"] == overall["baseline_cv"]["MinADE_5"]
+    assert float(overall["baseline_multipath_small"]["MinADE_5"]) <= float(overall["baseline_multipath_small"]["MinADE_1"])
+    # The Multipath run trained on anchors built from the training split, carried by its checkpoint.
+    assert list((out / "anchors").glob("*.npz")) and (out / "runs" / "baseline_multipath_small" / "last.pt").is_file()
+    # Bad input: a config name used twice, an override without '='.
+    assert table.main([str(logs), "--out", str(tmp_path / "t2"), "--config", str(ROOT / configs[0]),
+                       "--config", str(ROOT / configs[0])]) == 2
+    assert table.main([str(logs), "--out", str(tmp_path / "t3"), "--set", "raster.size"]) == 2
+    assert "KEY=VALUE" in capsys.readouterr().err
+    assert not (tmp_path / "t2").exists() and not (tmp_path / "t3").exists()
