@@ -234,10 +234,8 @@ def main() -> None:
     except typer.Abort:
         print("aborted", file=sys.stderr)
         sys.exit(130)
-    except Exception as ex:  # click usage errors
-        import click
-
-        if isinstance(ex, click.exceptions.ClickException):
+    except Exception as ex:  # click usage errors (typer >= 0.2x vendors click: no `import click`)
+        if isinstance(ex, typer.TyperException) and callable(getattr(ex, "show", None)):
             ex.show()
             sys.exit(2)
         raise
