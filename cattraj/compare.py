@@ -67,8 +67,21 @@ def _scalar(value: object, path: Path, key: str) -> float | None:
 
 
 def _flat(data: dict, path: Path) -> dict[str, float]:
+    """The numeric metrics of one scope; a devkit metric must be a number (or null), whatever its type."""
     return {k: v for k, v in ((k, _scalar(v, path, k)) for k, v in data.items() if k != "per_class"
-                              and not isinstance(v, (dict, str))) if v is not None}
+                              and (k in DEVKIT_METRICS or not isinstance(v, (dict, str)))) if v is not None}
+
+
+def _per_class(data: dict, path: Path) -> dict[str, dict]:
+    """The ``per_class`` object: class name -> object of metrics (absent or null: none)."""
+    pc = data.get("per_class") or {}
+    if not isinstance(pc, dict):
+        raise CattrajError(f"{path}: 'per_class' must be an object of classes, got {type(pc).__name__}")
+    for cls, metrics in pc.items():
+        if metrics is not None and not isinstance(metrics, dict):
+            raise CattrajError(f"{path}: per_class entry {cls!r} must be an object of metrics, "
+                               f"got {type(metrics).__name__}")
+    return pc
 
 
 def compare(new_path: Path, baseline_path: Path, metrics: list[str] | None = None,
@@ -103,7 +116,7 @@ def compare(new_path: Path, baseline_path: Path, metrics: list[str] | None = Non
         return Row(scope, m, nv, bv, is_gated, regressed)
 
     rows = [row("overall", m, new, base, m in gated) for m in order(set(new) | set(base) | set(gated))]
-    new_pc, base_pc = new_raw.get("per_class") or {}, base_raw.get("per_class") or {}
+    new_pc, base_pc = _per_class(new_raw, new_path), _per_class(base_raw, baseline_path)
     for cls in sorted(set(new_pc) | set(base_pc)):
         n = _flat(new_pc.get(cls) or {}, new_path)
         b = _flat(base_pc.get(cls) or {}, baseline_path)
