@@ -223,7 +223,10 @@ def build_from_checkpoint(ckpt: dict[str, Any], source: str = "checkpoint") -> t
         kwargs["trajectory_set"] = state["trajectory_set"]  # the set trained with, not the config's
     if config.model.arch == "multipath" and "anchors" in state:
         kwargs["anchors"] = state["anchors"]  # the anchors trained with: the anchors file is not needed
-    model = build_model(config, **kwargs)
+    try:
+        model = build_model(config, **kwargs)
+    except CattrajError as err:  # e.g. an unknown model.arch: name the file
+        raise CattrajError(err.message if source in err.message else f"{source}: {err.message}") from None
     expected = model.state_dict()
     missing = sorted(set(expected) - set(state))
     unexpected = sorted(set(state) - set(expected))
