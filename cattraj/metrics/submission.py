@@ -7,7 +7,9 @@ devkit does (it checks neither T, nor the last dimension, nor NaNs, nor that pro
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping, Sequence
+import json
+from collections.abc import Collection, Iterable, Mapping, Sequence
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -87,6 +89,51 @@ def parse_submission(records: Iterable[Mapping[str, Any]], horizon: int | None =
                                    horizon)
         out.append((rec["instance"], rec["sample"], t, p))
     return out
+
+
+def load_submission(path: Path | str, *, tokens: Collection[str] | None = None, horizon: int | None = None
+                    ) -> list[tuple[str, str, np.ndarray, np.ndarray]]:
+    """Read and validate a predictions file (a nuScenes submission, e.g. ``cattraj eval``'s ``predictions.json``).
+
+    Args:
+        path: the JSON file: a list of ``{"instance", "sample", "prediction", "probabilities"}``.
+        tokens: the ``<instance>_<sample>`` targets of the split it answers; a prediction for any
+            other target is refused (None: not checked).
+        horizon: the number of steps every prediction must have (12 for the challenge; None: any).
+
+    Returns:
+        ``(instance, sample, trajectories (M, T, 2) global frame, probabilities (M,))`` per record.
+
+    Raises:
+        CattrajError naming the file and the problem: missing or unreadable, not JSON, not a list,
+        any record :func:`parse_submission` refuses, a target predicted twice, a target not in ``tokens``.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise CattrajError(f"{path}: no such predictions file") from None
+    except (OSError, UnicodeDecodeError) as err:
+        raise CattrajError(f"{path}: cannot read the predictions file ({err})") from None
+    try:
+        records = json.loads(text)
+    except json.JSONDecodeError as err:
+        raise CattrajError(f"{path}: not valid JSON ({err.msg} at line {err.lineno} column {err.colno})") from None
+    if not isinstance(records, list):
+        raise CattrajError(f"{path}: a predictions file is a JSON list of records, got {type(records).__name__}")
+    try:
+        parsed = parse_submission(records, horizon)
+    except CattrajError as err:
+        raise CattrajError(f"{path}: {err.message}") from None
+    seen: set[str] = set()
+    for inst, samp, _, _ in parsed:
+        token = f"{inst}_{samp}"
+        if token in seen:
+            raise CattrajError(f"{path}: prediction {token} appears twice")
+        seen.add(token)
+        if tokens is not None and token not in tokens:
+            raise CattrajError(f"{path}: prediction {token} is not a target of the split ({len(tokens)} targets)")
+    return parsed
 
 
 def global_predictions(output: PredictionOutput, batch: Batch) -> tuple[np.ndarray, np.ndarray]:
