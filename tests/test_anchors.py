@@ -77,18 +77,20 @@ def test_cli_builds_anchors_from_logs_with_provenance(synth_logs: Path, tmp_path
     from typer.testing import CliRunner
 
     from cattraj.cli import app
+    from training_helpers import small_log_folder
 
+    logs = small_log_folder(synth_logs, tmp_path / "logs")  # one mini_train log (and a mini_val one)
     out = tmp_path / "anchors.npz"
-    args = ["anchors", str(synth_logs), "--split", "mini_train", "--k", "4", "--limit", "60", "--seed", "1",
+    args = ["anchors", str(logs), "--split", "mini_train", "--k", "4", "--limit", "60", "--seed", "1",
             "--out", str(out)]
     result = CliRunner().invoke(app, args)
     assert result.exit_code == 0, result.output
     anchors, prov = load_anchors(out)
-    futures, files = collect_futures(synth_logs, "mini_train", limit=60)
+    futures, files = collect_futures(logs, "mini_train", limit=60)
     assert np.array_equal(anchors, kmeans_anchors(futures, 4, seed=1))
     assert prov["split"] == "mini_train" and prov["k"] == 4 and prov["seed"] == 1
-    assert prov["count"] == len(futures) and prov["log_files"] == files and prov["logs"] == str(synth_logs.resolve())
+    assert prov["count"] == len(futures) and prov["log_files"] == files and prov["logs"] == str(logs.resolve())
     json.dumps(prov)
-    bad = CliRunner().invoke(app, ["anchors", str(synth_logs), "--split", "mini_train", "--out",
+    bad = CliRunner().invoke(app, ["anchors", str(logs), "--split", "mini_train", "--out",
                                    str(tmp_path / "x.txt")])
     assert bad.exit_code != 0 and not (tmp_path / "x.txt").exists()

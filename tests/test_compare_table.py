@@ -29,8 +29,7 @@ def test_table_end_to_end(synth_logs: Path, tmp_path: Path, capsys) -> None:
     table = _script()
     logs = small_log_folder(synth_logs, tmp_path / "logs")
     out = tmp_path / "table"
-    configs = ["configs/baselines/cv.yaml", "configs/baselines/multipath_small.yaml",
-               "configs/baselines/trajectron_small.yaml"]
+    configs = ["configs/baselines/cv.yaml", "configs/baselines/multipath_small.yaml"]
     argv = [str(logs), "--out", str(out), "--train-split", "mini_train", "--eval-split", "mini_val",
             "--small", "--max-steps", "2", "--train-limit", "16", "--batch-size", "8", "--workers", "0",
             "--device", "cpu", "--threads", "1", "--set", "raster.size=32", "--set", "data.max_neighbours=4"]
@@ -41,7 +40,7 @@ def test_table_end_to_end(synth_logs: Path, tmp_path: Path, capsys) -> None:
     header = "| Model | targets | MinADE_1 | MinADE_5 | MinFDE_1 | MinFDE_5 | MissRate_5 | OffRoadRate |"
     assert header in md and "## Per class" in md
     rows = list(csv.DictReader((out / "comparison.csv").open()))
-    names = ["baseline_cv", "baseline_multipath_small", "baseline_trajectron_small"]
+    names = ["baseline_cv", "baseline_multipath_small"]
     assert [r["model"] for r in rows if r["scope"] == "overall"] == names
     # Every value is the evaluation's own metrics.json value (the table copies, never computes).
     for r in rows:

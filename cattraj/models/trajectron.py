@@ -185,7 +185,7 @@ class TrajectronStyle(nn.Module):
             step = self.dec_out(h)
             raw.append(step)
             prev = step[:, :2]
-        raw_t = torch.stack(raw, dim=1).view(B, K, T, 5)
+        raw_t = torch.stack(raw, dim=1).view(B, K, T, 5).float()  # integrate in fp32 under autocast
         unicycle = self.unicycle_class[batch.target_class]
         traj = integrate(raw_t[..., :2], unicycle, batch.target_hist[:, -1, 2])
         step_sigma = (raw_t[..., 2:4].exp() * _VELOCITY_SCALE).clamp_min(self.min_sigma)
