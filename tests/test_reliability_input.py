@@ -190,68 +190,77 @@ def test_truncation_messages_say_truncated(good, tmp_path: Path) -> None:
 # ---------------------------------------------------------------------------------------------
 # Random corruption (hypothesis, reproducible)
 
-_TRIED = {"flips": 0, "cuts": 0}
-_OK = {"flips": 0, "cuts": 0}
-_SURVIVED = {"flips": 0, "cuts": 0}  # changed logs refused by no command (output identical to the original's)
-_UNCHANGED = {"flips": 0, "cuts": 0}  # flips that cancelled out (the same byte flipped back): not counted
+class _Tally:
+    """What the random-corruption runs tried (counted in the test body, hypothesis reports none)."""
+
+    def __init__(self) -> None:
+        self.tried = self.ok = 0  # command runs on changed logs
+        self.logs = self.survived = self.cancelled = 0  # changed logs; accepted by all; flips that cancelled out
 
 
-def _fuzz_one(good: dict[str, Any], bench: Bench, data: bytes, kind: str) -> None:
-    if data == good["bytes"]:
-        _UNCHANGED[kind] += 1
+def _fuzz_one(good: dict[str, Any], bench: Bench, data: bytes, tally: _Tally) -> None:
+    """The property: each command refuses the log by the contract, or succeeds with output identical
+    to the uncorrupted log's."""
+    if data == good["bytes"]:  # e.g. the same byte flipped twice: not a corrupted log
+        tally.cancelled += 1
         return
     bench.put(data)
+    tally.logs += 1
     survived = True
     for command in COMMANDS:
-        _TRIED[kind] += 1
+        tally.tried += 1
         res, outputs = bench.run(command)
-        if res.code == 0:  # allowed only with output identical to the uncorrupted log's
+        if res.code == 0:
             got = bench.output_of(command, res)
-            assert got == good["expected"][command], f"{kind}: {command} accepted a changed log and its output changed"
+            assert got == good["expected"][command], f"{command} accepted a changed log and its output changed"
         else:
             survived = False
             problem = refusal_problem(res, (str(bench.log),), outputs, scratch=[bench.out])
-            assert not problem, f"{kind} / {command}: {problem}"
-        _OK[kind] += 1
-    _SURVIVED[kind] += survived
+            assert not problem, f"{command}: {problem}"
+        tally.ok += 1
+    tally.survived += survived
 
 
-@pytest.fixture(scope="module")
-def fuzz_bench(tmp_path_factory: pytest.TempPathFactory) -> Bench:
-    return Bench(tmp_path_factory.mktemp("fuzz"))
+def _record_fuzz(case: str, tally: _Tally) -> None:
+    record(GROUP, case, tried=max(tally.tried, 1), ok=tally.ok,
+           outcome=f"{tally.logs} changed logs x {len(COMMANDS)} commands: exit 2 and one line naming the "
+                   f"file, or output identical to the original's ({tally.survived} logs accepted by all three)",
+           logs=tally.logs, accepted_unchanged=tally.survived, cancelled_out=tally.cancelled)
 
 
-@settings(max_examples=60, deadline=None, derandomize=True, database=None)
-@given(data=st.data())
-def test_random_byte_flips(good, fuzz_bench: Bench, data: st.DataObject) -> None:
-    raw = bytearray(good["bytes"])
-    n = data.draw(st.integers(1, 4), label="flips")
-    for _ in range(n):
-        pos = data.draw(st.integers(0, len(raw) - 1), label="offset")
-        raw[pos] ^= data.draw(st.integers(1, 255), label="xor")
-    _fuzz_one(good, fuzz_bench, bytes(raw), "flips")
+def test_random_byte_flips(good, tmp_path: Path) -> None:
+    bench, tally = Bench(tmp_path), _Tally()
+
+    @settings(max_examples=60, deadline=None, derandomize=True, database=None)
+    @given(data=st.data())
+    def flip(data: st.DataObject) -> None:
+        raw = bytearray(good["bytes"])
+        for _ in range(data.draw(st.integers(1, 4), label="flips")):
+            pos = data.draw(st.integers(0, len(raw) - 1), label="offset")
+            raw[pos] ^= data.draw(st.integers(1, 255), label="xor")
+        _fuzz_one(good, bench, bytes(raw), tally)
+
+    try:
+        flip()
+    finally:
+        _record_fuzz("1-4 random byte flips at random offsets (hypothesis, 60 examples)", tally)
+    assert tally.ok == tally.tried and tally.logs > 40
 
 
-@settings(max_examples=40, deadline=None, derandomize=True, database=None)
-@given(data=st.data())
-def test_random_truncation(good, fuzz_bench: Bench, data: st.DataObject) -> None:
-    raw: bytes = good["bytes"]
-    cut = data.draw(st.integers(0, len(raw) - 1), label="cut")
-    _fuzz_one(good, fuzz_bench, raw[:cut], "cuts")
+def test_random_truncation(good, tmp_path: Path) -> None:
+    bench, tally = Bench(tmp_path), _Tally()
 
+    @settings(max_examples=40, deadline=None, derandomize=True, database=None)
+    @given(data=st.data())
+    def cut(data: st.DataObject) -> None:
+        n = data.draw(st.integers(0, len(good["bytes"]) - 1), label="cut")
+        _fuzz_one(good, bench, good["bytes"][:n], tally)
 
-def test_record_random_corruption_figures() -> None:
-    """Runs after the two hypothesis tests (file order) and records what they tried."""
-    for kind, case in (("flips", "1-4 random byte flips at random offsets (hypothesis)"),
-                       ("cuts", "truncation at a random offset (hypothesis)")):
-        assert _TRIED[kind] > 0, "the hypothesis tests did not run before this one"
-        record(GROUP, case, tried=_TRIED[kind], ok=_OK[kind],
-               outcome=f"{_TRIED[kind] // len(COMMANDS)} changed logs x {len(COMMANDS)} commands: exit 2 and "
-                       f"one line naming the file, or output identical to the original's ({_SURVIVED[kind]} "
-                       "logs accepted by all three)",
-               logs=_TRIED[kind] // len(COMMANDS), accepted_unchanged=_SURVIVED[kind],
-               cancelled_out=_UNCHANGED[kind])
-        assert _OK[kind] == _TRIED[kind]
+    try:
+        cut()
+    finally:
+        _record_fuzz("truncation at a random offset (hypothesis, 40 examples)", tally)
+    assert tally.ok == tally.tried and tally.logs > 30
 
 
 def test_every_byte_of_the_footer_and_summary_offsets(good, tmp_path: Path) -> None:

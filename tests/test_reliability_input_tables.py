@@ -253,3 +253,33 @@ def test_real_process_exit_status(tmp_path: Path) -> None:
     assert_refused(res, ("sample.json", "cyclic"), scratch=[out])
     record(GROUP, "real process (console script), cyclic sample chain", tried=1, ok=1,
            outcome="exit status 2, one stderr line, no traceback")
+
+
+def test_a_failing_scene_leaves_nothing_and_finished_logs_stay_complete(tmp_path: Path) -> None:
+    """The second of two scenes fails (its map lacks a layer): nothing of it is written; the
+    first scene's log, finished before, is complete (the documented resume-by-rerun behaviour)."""
+    import cattraj.logformat as lf
+    from converters.map_expansion import load_map
+
+    t = tiny_tables()
+    _second_scene(t)
+    t["log"].append({**t["log"][0], "token": "log-2", "location": "boston-seaport"})
+    t["scene"][-1]["log_token"] = "log-2"
+    broken = tiny_map()
+    broken.pop("walkway")
+    root = write_dataset(tmp_path / "ns", tables=t, maps={"boston-seaport": broken})
+    out = tmp_path / "out"
+    try:
+        res = _convert(root, out)
+    finally:
+        load_map.cache_clear()
+    problem = refusal_problem(res, ("boston-seaport.json", "'walkway'"))
+    left = sorted(p.relative_to(out).as_posix() for p in out.rglob("*")) if out.exists() else []
+    if not problem and left not in ([], [f"{SCENE}.mcap"]):
+        problem = f"unexpected files left: {left}"
+    if not problem and left:
+        lf.read_scene(out / f"{SCENE}.mcap")  # complete and intact (raises otherwise)
+    record(GROUP, "the 2nd of two scenes fails (map without a layer)", tried=1, ok=int(not problem),
+           outcome="exit 2, one line; nothing of the failing scene written, no temporary file, "
+                   "the scene finished before is a complete log")
+    assert not problem, problem
