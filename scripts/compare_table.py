@@ -5,8 +5,9 @@ Each config is trained with :func:`cattraj.training.trainer.train` (what ``cattr
 its ``last.pt`` evaluated with :func:`cattraj.evaluation.run_eval` (what ``cattraj eval`` runs:
 devkit-exact metrics, off-road included). Parameter-free configs (``cv``, ``oracle``) are evaluated
 without training. A Multipath config whose ``model.multipath.anchors`` is null gets anchors built
-from the training split first (``cattraj anchors``' code, k = ``model.num_modes``), saved under
-``OUT/anchors/``.
+from the training split first (``cattraj anchors``' code, k = ``model.num_modes``), and a CoverNet
+config without ``model.baseline.trajectory_set`` a greedy epsilon-cover of the training futures,
+both saved under ``OUT/anchors/`` (``--stand-in-sets`` keeps the data-free stand-ins instead).
 
 Outputs in ``OUT``: ``comparison.md`` and ``comparison.csv`` (one row per model and scope:
 ``overall`` then each class), ``runs/NAME/`` (the training runs), ``eval/NAME/`` (each evaluation's
@@ -114,6 +115,28 @@ def _row(name: str, config: ExperimentConfig, path: Path, metrics: dict[str, Any
                     num_samples=int(metrics.get("num_samples", 0)), per_class=per_class, class_counts=counts)
 
 
+def _covernet_set(config: ExperimentConfig, args: argparse.Namespace) -> Path:
+    """CoverNet's set from the training futures: a greedy cover at ``model.baseline.epsilon``, saved
+    as ``OUT/anchors/NAME_epsE.npy`` (at most ``MAX_FUTURES`` futures, an even stride through them)."""
+    import numpy as np
+
+    from cattraj.models.anchors import collect_futures
+    from cattraj.models.trajectory_set import MAX_FUTURES, build_trajectory_set
+
+    futures, _ = collect_futures(args.logs, args.train_split, limit=args.train_limit)
+    if len(futures) > MAX_FUTURES:
+        futures = futures[np.linspace(0, len(futures) - 1, MAX_FUTURES).astype(int)]
+    eps = config.model.baseline.epsilon
+    members = build_trajectory_set(futures, eps)
+    path = Path(args.out) / "anchors" / f"{config.name}_eps{eps:g}.npy"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.{os.getpid()}.{uuid.uuid4().hex}.tmp.npy")
+    np.save(tmp, members)
+    os.replace(tmp, path)
+    print(f"wrote a CoverNet set of {len(members)} members (eps {eps:g} m) from {len(futures)} futures to {path}")
+    return path
+
+
 def run_one(path: Path, args: argparse.Namespace, overrides: dict[str, Any]) -> TableRow:
     """Train (unless parameter-free) and evaluate one config; its :class:`TableRow`."""
     from cattraj.evaluation import run_eval
@@ -125,7 +148,9 @@ def run_one(path: Path, args: argparse.Namespace, overrides: dict[str, Any]) -> 
     if config.model.arch in _PARAMETER_FREE:
         model = config.model.arch
     else:
-        if config.model.arch == "multipath" and not config.model.multipath.anchors:
+        if config.model.arch == "covernet" and not config.model.baseline.trajectory_set and not args.stand_in_sets:
+            config = override(config, {"model.baseline.trajectory_set": str(_covernet_set(config, args))})
+        if config.model.arch == "multipath" and not config.model.multipath.anchors and not args.stand_in_sets:
             from cattraj.models.anchors import run_anchors
 
             anchors = out / "anchors" / f"{name}_k{config.model.num_modes}.npz"
@@ -219,6 +244,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE",
                    help="Override a config field of every config, e.g. raster.size=32 (repeatable).")
     p.add_argument("--title", default="Comparison", help="Title of the Markdown table.")
+    p.add_argument("--stand-in-sets", action="store_true",
+                   help="Keep the data-free stand-in anchors / trajectory sets of configs that name none "
+                        "(default: build them from the training split).")
     return p
 
 

@@ -29,9 +29,10 @@ def test_table_end_to_end(synth_logs: Path, tmp_path: Path, capsys) -> None:
     table = _script()
     logs = small_log_folder(synth_logs, tmp_path / "logs")
     out = tmp_path / "table"
-    configs = ["configs/baselines/cv.yaml", "configs/baselines/multipath_small.yaml"]
+    configs = ["configs/baselines/cv.yaml", "configs/baselines/multipath_small.yaml",
+               "configs/baselines/covernet.yaml"]
     argv = [str(logs), "--out", str(out), "--train-split", "mini_train", "--eval-split", "mini_val",
-            "--small", "--max-steps", "2", "--train-limit", "16", "--batch-size", "8", "--workers", "0",
+            "--small", "--max-steps", "1", "--train-limit", "16", "--batch-size", "8", "--workers", "0",
             "--device", "cpu", "--threads", "1", "--set", "raster.size=32", "--set", "data.max_neighbours=4"]
     for c in configs:
         argv += ["--config", str(ROOT / c)]
@@ -40,7 +41,7 @@ def test_table_end_to_end(synth_logs: Path, tmp_path: Path, capsys) -> None:
     header = "| Model | targets | MinADE_1 | MinADE_5 | MinFDE_1 | MinFDE_5 | MissRate_5 | OffRoadRate |"
     assert header in md and "## Per class" in md
     rows = list(csv.DictReader((out / "comparison.csv").open()))
-    names = ["baseline_cv", "baseline_multipath_small"]
+    names = ["baseline_cv", "baseline_multipath_small", "baseline_covernet"]
     assert [r["model"] for r in rows if r["scope"] == "overall"] == names
     # Every value is the evaluation's own metrics.json value (the table copies, never computes).
     for r in rows:
@@ -54,9 +55,17 @@ def test_table_end_to_end(synth_logs: Path, tmp_path: Path, capsys) -> None:
     assert len({overall[n]["targets"] for n in names}) == 1  # one dataset, one evaluation
     # cv has one mode: its K=1 and K=5 numbers coincide; the trained models have several modes.
     assert overall["baseline_cv"]["MinADE_1"] == overall["baseline_cv"]["MinADE_5"]
-    assert float(overall["baseline_multipath_small"]["MinADE_5"]) <= float(overall["baseline_multipath_small"]["MinADE_1"])
+    mp = overall["baseline_multipath_small"]
+    assert float(mp["MinADE_5"]) <= float(mp["MinADE_1"])
     # The Multipath run trained on anchors built from the training split, carried by its checkpoint.
     assert list((out / "anchors").glob("*.npz")) and (out / "runs" / "baseline_multipath_small" / "last.pt").is_file()
+    # CoverNet's set is a cover of the training futures (not the kinematic stand-in), and its run used it.
+    import numpy as np
+    import torch
+
+    (cover,) = (out / "anchors").glob("baseline_covernet_eps*.npy")
+    ckpt = torch.load(out / "runs" / "baseline_covernet" / "last.pt", weights_only=True)
+    assert np.array_equal(ckpt["model"]["trajectory_set"].numpy(), np.load(cover))
     # Bad input: a config name used twice, an override without '='.
     assert table.main([str(logs), "--out", str(tmp_path / "t2"), "--config", str(ROOT / configs[0]),
                        "--config", str(ROOT / configs[0])]) == 2
