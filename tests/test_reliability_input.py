@@ -23,7 +23,6 @@ import dataclasses
 import io
 import json
 import shutil
-import struct
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -312,7 +311,8 @@ def test_unknown_future_format_version(good, tmp_path: Path) -> None:
     for version in ("2.0", "1.1", "99.0", "", "1.0.0"):
         def edit(name: str, d: dict[str, str], version: str = version) -> dict[str, str]:
             return {**d, "format_version": version} if name == lf.META_SCENE else d
-        logs.append((f"format_version {version!r}", remux(good["path"], tmp_path / "v.mcap", metadata=edit).read_bytes()))
+        data = remux(good["path"], tmp_path / "v.mcap", metadata=edit).read_bytes()
+        logs.append((f"format_version {version!r}", data))
     bench = Bench(tmp_path / "b")
     tried, problems = _cases(bench, logs, COMMANDS,
                              lambda label: (label.split()[-1], "not supported", lf.LOG_FORMAT_VERSION))

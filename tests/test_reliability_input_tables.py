@@ -166,7 +166,8 @@ def test_samples_out_of_time_order(tmp_path: Path) -> None:
         ("a sample before the scene", lambda t: _sample(t, 3).update(timestamp=T0 - 10_000_000),
          ("sample.json", "out of time order", "samp-3")),
     ]
-    _run_cases(tmp_path, cases, "samples out of time order", "exit 2, one line naming both samples and their timestamps")
+    _run_cases(tmp_path, cases, "samples out of time order",
+               "exit 2, one line naming both samples and their timestamps")
 
 
 def _second_scene(t: Tables) -> None:
