@@ -44,12 +44,15 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from cattraj.errors import CattrajError
 from cattraj.raster import DEVKIT_LANE_THICKNESS_PX, Rasterizer, RasterSpec, _WeakLRU
 from cattraj.raster_agents import canvas_corners
 from cattraj.raster_colours import MAP_LAYER_COLOURS, lane_hue_lut
 from cattraj.raster_map import MapImages
 from cattraj.scene import Scene
 
+#: Box sizes (canvas pixels of the larger bounding-box side) that are filled together.
+_SIZE_BUCKETS = (16, 32, 64, 1 << 30)
 #: OpenCV's ``BGR2GRAY`` fixed-point weights (scale 2**14) of the first, second and third channel.
 _GRAY_W = (1868, 9617, 4899)
 
@@ -122,6 +125,15 @@ def _convex_fill(quads: torch.Tensor, u: torch.Tensor, v: torch.Tensor) -> torch
     return fill | outline
 
 
+def _sample_one(image: torch.Tensor, grid: torch.Tensor, mode: str) -> torch.Tensor:
+    """``(B, R, R)``: one ``(1, 1, H, W)`` image sampled at B grids ``(B, R, R, 2)`` in one
+    ``grid_sample`` call (the grids stacked as rows of one tall grid, so the scene's image is never
+    expanded or copied per target)."""
+    b, h, w, _ = grid.shape
+    out = F.grid_sample(image, grid.reshape(1, b * h, w, 2), mode=mode, padding_mode="zeros", align_corners=True)
+    return out.view(b, h, w)
+
+
 class _DeviceMaps:
     """A scene's map on the device: label image ``(1, 1, H, W)``, lane codes ``(1, 1, H', W')``."""
 
@@ -148,11 +160,16 @@ class DeviceRasterizer:
         cache_size: scenes' maps kept on the device (by map identity, weakly).
         dtype: the float type of the images on the device (float32; float16 is exact for the labels
             and codes, and halves the memory).
+        host: a CPU :class:`~cattraj.raster.Rasterizer` of the same spec to share (its map cache).
     """
 
     def __init__(self, spec: RasterSpec | None = None, device: torch.device | str = "cpu",
-                 cache_size: int = 2, dtype: torch.dtype = torch.float32) -> None:
-        self.host = Rasterizer(spec, cache_size=cache_size)  # map prep, box and lane selection
+                 cache_size: int = 2, dtype: torch.dtype = torch.float32, host: Rasterizer | None = None) -> None:
+        if host is not None and spec is not None and host.spec != spec:
+            raise CattrajError(f"DeviceRasterizer: spec {spec} differs from the host rasterizer's {host.spec}")
+        # The CPU rasterizer does the host part: map preparation, box and lane selection (a given
+        # one shares its caches).
+        self.host = host if host is not None else Rasterizer(spec, cache_size=cache_size)
         self.spec = self.host.spec
         self.geometry = self.host.geometry
         self.device = torch.device(device)
@@ -186,16 +203,15 @@ class DeviceRasterizer:
         v = (base[:, 1, None, None] + off[None, :, None]).expand(-1, k, k)
         return u, v
 
-    def _scatter(self, hit: torch.Tensor, owner: np.ndarray, u: torch.Tensor, v: torch.Tensor, n: int,
-                 value: torch.Tensor, size: int) -> torch.Tensor:
-        """``(size * n * n,)`` int64: per canvas pixel the largest ``value`` of a shape covering it, or -1."""
+    def _hits(self, hit: torch.Tensor, owner: np.ndarray, u: torch.Tensor, v: torch.Tensor, n: int,
+              value: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Flat canvas indices (``(target * n + v) * n + u``) of the hit pixels on the canvas, and the
+        ``value`` of the shape each belongs to."""
         m = u.shape[0]
         hit = hit & (u >= 0) & (u < n) & (v >= 0) & (v < n)
         who = torch.as_tensor(owner, dtype=torch.int64, device=self.device).view(m, 1, 1)
         flat = (who * n + v.long()) * n + u.long()
-        top = torch.full((size * n * n,), -1, dtype=torch.int64, device=self.device)
-        top.scatter_reduce_(0, flat[hit], value.view(m, 1, 1).expand_as(flat)[hit], reduce="amax")
-        return top
+        return flat[hit], value.view(m, 1, 1).expand_as(flat)[hit]
 
     def _draw_lanes(self, lines: list[list[np.ndarray]], n: int) -> torch.Tensor:
         """``(B, 1, n, n)``: each target's lane coverage drawn on its canvas by ``cv2.polylines``.
@@ -227,9 +243,21 @@ class DeviceRasterizer:
         pts = np.concatenate([c for c in corners if len(c)])  # (M, 4, 2)
         colours = np.concatenate([c for _, c in boxes_per_target if len(c)])
         owner = np.concatenate([np.full(len(c), i) for i, c in enumerate(corners)])
-        u, v = self._candidates(pts.min(axis=1) - 1, pts.max(axis=1) + 1)
-        hit = _convex_fill(torch.as_tensor(pts, dtype=dt, device=dev), u, v)
-        top = self._scatter(hit, owner, u, v, n, torch.arange(total, device=dev), b)
+        lo, hi = pts.min(axis=1) - 1, pts.max(axis=1) + 1
+        side = (hi - lo).max(axis=1) + 1
+        order = torch.arange(total, device=dev)
+        flats, values = [], []
+        # Boxes in buckets of similar size (a bus's box need not set the size of every car's).
+        bucket = np.searchsorted(np.asarray(_SIZE_BUCKETS), side)
+        for k in np.unique(bucket).tolist():
+            sel = np.flatnonzero(bucket == k)
+            u, v = self._candidates(lo[sel], hi[sel])
+            hit = _convex_fill(torch.as_tensor(pts[sel], dtype=dt, device=dev), u, v)
+            f, val = self._hits(hit, owner[sel], u, v, n, order[torch.as_tensor(sel, device=dev)])
+            flats.append(f)
+            values.append(val)
+        top = torch.full((b * n * n,), -1, dtype=torch.int64, device=dev)
+        top.scatter_reduce_(0, torch.cat(flats), torch.cat(values), reduce="amax")
         drawn = top >= 0
         table = torch.as_tensor(colours, dtype=dt, device=dev)
         flat = torch.zeros(b * n * n, 3, dtype=dt, device=dev)
@@ -265,17 +293,15 @@ class DeviceRasterizer:
             box_sets.append(self._target_boxes(boxes, scene, a, np.array([x, y]), yaw))
         b = len(anns)
         # Polygon layers: nearest samples of the label image, coloured.
-        label = F.grid_sample(dm.label.expand(b, -1, -1, -1), self._grid(static_th, r), mode="nearest",
-                              padding_mode="zeros", align_corners=True)
-        out = dm.palette[label[:, 0].round().long()].permute(0, 3, 1, 2)  # (B, 3, R, R) uint8
+        label = _sample_one(dm.label, self._grid(static_th, r), "nearest")  # (B, R, R)
+        out = dm.palette[label.round().long()].permute(0, 3, 1, 2)  # (B, 3, R, R) uint8
         out = out.to(torch.int32)
         canvas_grid = self._grid(canvas_th, r)
         # Lanes: coverage on the canvas, warped bilinearly, times the colour of the lane code.
         if any(len(s) for s in segs):
             cov = F.grid_sample(self._draw_lanes(segs, n), canvas_grid, mode="bilinear", padding_mode="zeros",
                                 align_corners=True).round()  # (B, 1, R, R)
-            code = F.grid_sample(dm.code.expand(b, -1, -1, -1), self._grid(code_th, r), mode="nearest",
-                                 padding_mode="zeros", align_corners=True)[:, 0].round().long()
+            code = _sample_one(dm.code, self._grid(code_th, r), "nearest").round().long()
             lut = torch.as_tensor(np.stack(luts), device=self.device).to(self.dtype)  # (B, 3, 256)
             colour = torch.gather(lut, 2, code.view(b, 1, -1).expand(-1, 3, -1)).view(b, 3, r, r)
             lanes = torch.round(colour * cov / 255.0).to(torch.int32)

@@ -42,24 +42,44 @@ class InputAssembler:
 
     Args:
         config: the predictor's sample config (neighbours, radius, raster spec).
+        raster_device: draw the rasters with :class:`cattraj.raster_device.DeviceRasterizer` on this
+            device (one call per sample; they stay there and :meth:`device_rasters` gives them);
+            None draws them on the CPU (:class:`cattraj.raster.Rasterizer`) into the samples.
     """
 
-    def __init__(self, config: SampleConfig) -> None:
+    def __init__(self, config: SampleConfig, raster_device: torch.device | str | None = None) -> None:
         self.builder = SampleBuilder(config)
         self.truth = SampleBuilder(replace(config, raster_spec=None))
         self._rasterizer = None
-        if config.raster_spec is not None:
+        self._device_rasterizer = None
+        if config.raster_spec is not None and raster_device is not None:
+            from cattraj.raster_device import DeviceRasterizer
+
+            self._device_rasterizer = DeviceRasterizer(config.raster_spec, device=raster_device)
+        elif config.raster_spec is not None:
             from cattraj.raster import Rasterizer  # only when rasters are drawn
 
             self._rasterizer = Rasterizer(config.raster_spec)
 
     @property
+    def renders_on_device(self) -> bool:
+        return self._device_rasterizer is not None
+
+    def device_rasters(self, past: Scene, sample_index: int, anns: Sequence[int]) -> torch.Tensor:
+        """``(B, 3, R, R)`` uint8 on the raster device: every target's raster in one call."""
+        assert self._device_rasterizer is not None
+        return self._device_rasterizer.render_frame(past, sample_index, [int(a) for a in anns])
+
+    @property
     def renders_raster(self) -> bool:
-        return self._rasterizer is not None
+        return self._rasterizer is not None or self._device_rasterizer is not None
 
     def rasters(self, past: Scene, sample_index: int, anns: Sequence[int]) -> list[np.ndarray | None]:
         """The ``(3, R, R)`` uint8 raster of each target of ``sample_index`` (None each when the
-        config has no raster), drawn from the log so far in one batch call."""
+        config has no raster), drawn from the log so far in one batch call; empty ``(0,)``
+        placeholders when they are drawn on the device (:meth:`device_rasters`)."""
+        if self._device_rasterizer is not None:
+            return [np.zeros(0, np.uint8)] * len(anns)
         if self._rasterizer is None or not len(anns):
             return [None] * len(anns)
         return list(self._rasterizer.render_batch(past, sample_index, [int(a) for a in anns]))

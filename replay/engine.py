@@ -70,6 +70,9 @@ class ReplayOptions:
             default): on when the model runs on CUDA (the GPU works while the thread assembles);
             off on the CPU, where both stages are Python code sharing one interpreter lock and
             the thread measured no faster (``docs/performance.md``).
+        device_raster: draw each sample's rasters in one call on the model's device
+            (:class:`cattraj.raster_device.DeviceRasterizer`; >= 99 % of pixels as the CPU raster's)
+            instead of on the CPU; the frames then carry no raster for the viewer.
     """
 
     rate: float = 1.0
@@ -82,6 +85,7 @@ class ReplayOptions:
     model_name: str | None = None
     model_spec: str | None = None
     pipeline: bool | None = None
+    device_raster: bool = False
 
 
 @dataclass
@@ -204,7 +208,8 @@ class ReplayEngine:
     def _frames(self, header: LogHeader, full: Scene, plan: TargetPlan, first: int, last: int,
                 stream: Iterator, rec: object | None, fetch_ms: float) -> Iterator[_Prepared]:
         """Decode each sample up to ``last`` and, from ``first`` on, assemble its inputs (log so far only)."""
-        assembler = InputAssembler(predictor_sample_config(self.predictor))
+        assembler = InputAssembler(predictor_sample_config(self.predictor),
+                                   raster_device=self.device if self.options.device_raster else None)
         uses_future = predictor_uses_future(self.predictor)
         so_far = LogSoFar(header)
         while rec is not None and rec.index <= last:
@@ -237,6 +242,9 @@ class ReplayEngine:
                 batch = SampleBuilder.collate(samples)
                 if uses_future:
                     batch.future, batch.future_mask = assembler.true_future(full, anns)
+            if assembler.renders_on_device:
+                with timer.stage("raster"):
+                    batch.raster = assembler.device_rasters(past, s, anns)
         return _Prepared(rec=rec, past=past, anns=anns, agents=agents, samples=samples, batch=batch,
                          stage_ms=dict(timer.current))
 

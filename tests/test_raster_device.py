@@ -40,9 +40,10 @@ def _targets(scene, count: int) -> list[tuple[int, list[int]]]:
                                                           meters_left=20, meters_right=20, history_seconds=1.0)],
                          ids=["default", "160px-40m-1s"])
 def test_agrees_with_the_cpu_raster(synth_scenes, spec) -> None:
-    cpu, dev = Rasterizer(spec), DeviceRasterizer(spec, device="cpu")
+    cpu = Rasterizer(spec)
+    dev = DeviceRasterizer(spec, device="cpu", host=cpu)  # shares the map preparation
     worst = 1.0
-    for scene in synth_scenes[:2]:
+    for scene in synth_scenes[:2] if spec == RasterSpec() else synth_scenes[2:3]:
         for s, anns in _targets(scene, 3):
             ours = dev.render_frame(scene, s, anns)
             assert ours.dtype == torch.uint8 and tuple(ours.shape) == (len(anns), 3, spec.size_px, spec.size_px)
@@ -67,6 +68,8 @@ def test_batch_of_one_equals_batch_of_n(synth_scenes) -> None:
 
 def test_empty_frame_and_bad_targets(synth_scenes) -> None:
     scene = synth_scenes[0]
+    with pytest.raises(CattrajError, match="differs from the host"):
+        DeviceRasterizer(RasterSpec(size_px=64), host=Rasterizer(RasterSpec()))
     dev = DeviceRasterizer(RasterSpec(size_px=64), device="cpu")
     assert tuple(dev.render_frame(scene, 0, []).shape) == (0, 3, 64, 64)
     other = int(scene.annotations_of_sample(1)[0])

@@ -78,3 +78,21 @@ def test_prefetcher_raises_the_producers_error_and_stops_early() -> None:
     assert not endless._thread.is_alive()
     with pytest.raises(StopIteration):
         next(endless)
+
+
+def test_device_raster_replay_matches_the_cpu_raster(road_log) -> None:
+    """``device_raster`` (run here on the CPU): the same targets, and predictions of a model moved by
+    its raster's mean within what >= 99 % pixel agreement allows."""
+    opts = dict(rate=0.0, target_mode="all", pipeline=True)
+    cpu = ReplayEngine(road_log, RasterPredictor(), torch.device("cpu"), [], ReplayOptions(**opts),
+                       keep_frames=True, warn=None).run()
+    dev = ReplayEngine(road_log, RasterPredictor(), torch.device("cpu"), [],
+                       ReplayOptions(**opts, device_raster=True), keep_frames=True, warn=None).run()
+    assert cpu.summary.targets == dev.summary.targets > 0
+    diffs = []
+    for a, b in zip(cpu.frames, dev.frames):
+        for ta, tb in zip(a.targets, b.targets):
+            assert ta.instance_token == tb.instance_token
+            assert tb.raster is None and ta.raster is not None
+            diffs.append(float(np.abs(ta.trajectories - tb.trajectories).max()))
+    assert max(diffs) < 0.03, max(diffs)
