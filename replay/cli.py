@@ -66,8 +66,14 @@ def run_replay(*, log: Path, model: str = "cv", rerun: bool = False, connect: st
                split: str | None = None, start: float | None = None, end: float | None = None,
                memory_limit: str = "2GB", bind: str = "127.0.0.1", port: int = 9876,
                jsonl: Path | None = None, metrics_out: Path | None = None, batch_size: int = 0,
-               run_name: str = "replay", quiet: bool = False) -> ReplayResult:
-    """Replay ``log`` through ``model`` into the requested sinks; print the summary to stderr."""
+               run_name: str = "replay", quiet: bool = False, inference: object | None = None,
+               device_raster: bool = False, pipeline: bool | None = None) -> ReplayResult:
+    """Replay ``log`` through ``model`` into the requested sinks; print the summary to stderr.
+
+    ``inference``: :class:`cattraj.inference.InferenceOptions` for a checkpoint's model (channels-last,
+    bf16 on CUDA, compile, CUDA graphs); ``device_raster`` / ``pipeline``: see
+    :class:`replay.engine.ReplayOptions`.
+    """
     log = Path(log)
     if not log.is_file():
         raise CattrajError(f"{log}: no such log file")
@@ -75,11 +81,15 @@ def run_replay(*, log: Path, model: str = "cv", rerun: bool = False, connect: st
         raise CattrajError("--rerun and --connect are exclusive (spawn a viewer, or stream to one)")
     dev = resolve_device(device)
     predictor = load_model(model, dev)
+    if inference is not None:
+        from cattraj.inference import apply_inference
+
+        predictor = apply_inference(predictor, inference)  # type: ignore[arg-type]
     sinks = build_sinks(rerun=rerun, connect=connect, save=save, memory_limit=memory_limit, bind=bind,
                         port=port, jsonl=jsonl, metrics_out=metrics_out)
     options = ReplayOptions(rate=rate, target_mode=targets, split=split, start_s=start, end_s=end,
                             max_batch=batch_size, run_name=run_name, model_name=model_name_of(model),
-                            model_spec=model)
+                            model_spec=model, device_raster=device_raster, pipeline=pipeline)
     result = ReplayEngine(log, predictor, dev, sinks, options).run()
     if not quiet:
         print(result.summary.format(), file=sys.stderr)

@@ -96,3 +96,16 @@ def test_device_raster_replay_matches_the_cpu_raster(road_log) -> None:
             assert tb.raster is None and ta.raster is not None
             diffs.append(float(np.abs(ta.trajectories - tb.trajectories).max()))
     assert max(diffs) < 0.03, max(diffs)
+
+
+def test_run_replay_takes_inference_options(road_log) -> None:
+    from cattraj.errors import CattrajError
+    from cattraj.inference import InferenceOptions
+    from replay.cli import run_replay
+
+    res = run_replay(log=road_log, model="cv", rate=0.0, device="cpu", targets="all", quiet=True,
+                     inference=InferenceOptions(), pipeline=True)
+    assert res.summary.targets > 0
+    with pytest.raises(CattrajError, match="no torch model"):
+        run_replay(log=road_log, model="cv", rate=0.0, device="cpu", quiet=True,
+                   inference=InferenceOptions(bf16=True))
