@@ -14,6 +14,7 @@ from __future__ import annotations
 import csv
 import io
 import os
+import re
 import uuid
 from pathlib import Path
 from typing import Any
@@ -38,6 +39,34 @@ def write_text_atomic(path: Path, text: str) -> None:
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
+
+
+_TMP_NAME = re.compile(r"^\..+\.(\d+)\.[0-9a-f]{32}\.tmp$")
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def sweep_dead_temporaries(folder: Path) -> int:
+    """Remove the temporary files (``.<name>.<pid>.<hex>.tmp``, from :func:`write_text_atomic` and
+    ``save_checkpoint``) that a process of this host killed mid-write left in ``folder``; a live
+    process's are kept. Returns how many were removed."""
+    removed = 0
+    if not folder.is_dir():
+        return 0
+    for path in folder.iterdir():
+        m = _TMP_NAME.match(path.name)
+        if m and path.is_file() and not _pid_alive(int(m.group(1))):
+            path.unlink(missing_ok=True)
+            removed += 1
+    return removed
 
 
 def write_config(run_dir: Path, config: ExperimentConfig) -> Path:

@@ -45,7 +45,7 @@ from cattraj.training.data import (TRAIN_TARGET_MODE, EpochSampler, TargetSet, m
 from cattraj.training.distributed import DistContext, init_distributed
 from cattraj.training.progress import EpochBar
 from cattraj.training.rng import capture_rng, restore_rng, seed_everything, set_deterministic
-from cattraj.training.run_log import RunLog, write_config
+from cattraj.training.run_log import RunLog, sweep_dead_temporaries, write_config
 from cattraj.training.steps import autocast_for, make_optimizer, make_scheduler, train_step
 from cattraj.training.validation import BEST_METRIC, validate
 
@@ -292,6 +292,9 @@ class _Run:
         log = None
         if ctx.is_main:
             self.run_dir.mkdir(parents=True, exist_ok=True)
+            # Temporaries of a run killed mid-write (checkpoint, metrics.csv, config). Not in a raster
+            # cache: it may be shared with processes on other hosts, whose pids mean nothing here.
+            sweep_dead_temporaries(self.run_dir)
             write_config(self.run_dir, self.config)
             log = RunLog(self.run_dir, self.state["step"] if self.ckpt is not None else None, opts.tensorboard)
         history: list[dict[str, Any]] = []
