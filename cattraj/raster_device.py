@@ -10,8 +10,9 @@ device and the model reads them where they are. Per scene (cached by map, like t
 
 per frame (every target of one sample, ``B`` targets):
 
-* polygon layers: one ``affine_grid`` + ``grid_sample`` (nearest) of the label image per target,
-  then a colour lookup (nearest keeps the devkit's colours exact);
+* polygon layers: each target's affine map (the CPU raster's own matrix) through ``affine_grid``,
+  the frame's grids stacked into one nearest ``grid_sample`` of the label image (the scene's image
+  is never copied per target), then a colour lookup (nearest keeps the devkit's colours exact);
 * lanes: the lane pieces near each window (chosen on the host, as the CPU raster chooses them,
   snapped to the devkit's canvas) are drawn on each target's canvas by ``cv2.polylines`` on the
   host (the one host-drawn layer: OpenCV's thick-line rounding decides a lane's edge pixels, see
@@ -30,9 +31,13 @@ OpenCV ``BGR2GRAY`` value is non-zero; the integer formula is reproduced exactly
 Exactness: the CPU raster draws with OpenCV; this one reimplements the drawing in torch. They
 agree on >= 99 % of pixels (all channels within 8 levels; ``tests/test_raster_device.py``); the
 differences are OpenCV's fixed-point rounding in its warps (bilinear weights in 1/32 pixel steps,
-a nearest sample exactly half-way between grid pixels) and outline ties of the boxes. The selection of lane pieces and
-boxes, and the box corners, are the CPU raster's own code, run on the host per target (small
-arrays).
+a nearest sample exactly half-way between grid pixels) and outline ties of the boxes. The selection
+of lane pieces and boxes, and the box corners, are the CPU raster's own code, run on the host per
+target (small arrays).
+
+Why the box fill is hand-written: OpenCV's ``fillPoly`` runs on host images only, and a per-box call
+is what the device raster exists to avoid; :func:`_convex_fill` reproduces its rounding for the
+convex quadrilaterals the boxes are, vectorised over every box of a frame.
 """
 
 from __future__ import annotations
