@@ -269,3 +269,43 @@ def test_ddp_gloo_two_processes(sets, small_logs: Path, tmp_path: Path) -> None:
     rows = _rows(run / "metrics.csv")
     assert len(rows) == 1 and rows[0]["step"] == "3" and rows[0]["partial"] == "0"
     assert float(rows[0]["val/num_targets"]) == 7
+
+
+def test_a_shuffled_epoch_reads_each_log_and_prepares_each_map_once(synth_logs, tmp_path, monkeypatch):
+    """A training set over more logs than LogDataset's default LRU (4 scenes, 2 maps) keeps them
+    all: a shuffled pass re-reads no log and prepares each map once, not once per sample."""
+    import random
+
+    import cattraj.dataset
+    import cattraj.raster
+    from cattraj.raster import RasterSpec
+    from cattraj.samples import SampleConfig
+    from cattraj.training.data import OPEN_SCENES, open_targets
+
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    for copy in range(2):  # 2 x the session's logs: more scenes than the defaults keep
+        for path in sorted(synth_logs.glob("*.mcap")):
+            (logs / f"{path.stem}-{copy}.mcap").symlink_to(path)
+    n_logs = len(list(logs.glob("*.mcap")))
+    assert 4 < n_logs <= OPEN_SCENES
+    spec = RasterSpec(size_px=16, meters_ahead=40, meters_behind=10, meters_left=25, meters_right=25)
+    targets = open_targets(logs, "moving", None, SampleConfig(raster_spec=spec), None)
+    counts = {"read": 0, "maps": 0}
+    real_read, real_build = cattraj.dataset.read_scene, cattraj.raster.build_map_images
+
+    def read(path):
+        counts["read"] += 1
+        return real_read(path)
+
+    def build(*args, **kwargs):
+        counts["maps"] += 1
+        return real_build(*args, **kwargs)
+
+    monkeypatch.setattr(cattraj.dataset, "read_scene", read)
+    monkeypatch.setattr(cattraj.raster, "build_map_images", build)
+    order = list(range(len(targets)))
+    random.Random(0).shuffle(order)
+    for i in order[:200]:
+        targets[i]
+    assert counts == {"read": 0, "maps": n_logs}

@@ -57,13 +57,27 @@ def sample_config_for(config: ExperimentConfig) -> SampleConfig:
                         raster_spec=raster_spec_for(config))
 
 
+#: Scenes a training or validation set keeps open per process, and prepared maps its rasterizer
+#: keeps. A shuffled epoch visits its scenes in random order: with the defaults (4 open scenes,
+#: 2 maps) and more scenes than that, most samples re-read their log (~0.3-1.5 s) and re-prepare
+#: its map (~0.5-2 s), which made an epoch over 8 synthetic scenes take tens of minutes.
+OPEN_SCENES = 16
+
+
 def open_targets(logs: Path | str, mode: str, split: str | None, sample_config: SampleConfig,
                  raster_cache_dir: Path | str | None, limit: int | None = None,
                  with_truth: bool = False) -> "TargetSet":
-    """A :class:`TargetSet` over the logs of a folder (see :class:`cattraj.dataset.LogDataset`)."""
+    """A :class:`TargetSet` over the logs of a folder (see :class:`cattraj.dataset.LogDataset`),
+    keeping up to :data:`OPEN_SCENES` scenes (and their prepared maps) per process."""
     from cattraj.dataset import LogDataset
 
-    ds = LogDataset(logs, mode, split, sample_config, raster_cache_dir=raster_cache_dir)
+    ds = LogDataset(logs, mode, split, sample_config, raster_cache_dir=raster_cache_dir,
+                    max_open_scenes=OPEN_SCENES)
+    if sample_config.raster_spec is not None:
+        from cattraj.raster import Rasterizer
+
+        # SampleBuilder makes a Rasterizer with the default map cache on first use; give it ours.
+        ds.builder._rasterizer = Rasterizer(sample_config.raster_spec, cache_size=OPEN_SCENES)
     return TargetSet(ds, limit, with_truth)
 
 
