@@ -22,7 +22,9 @@ functions take a ``device`` and are run on the CPU by ``tests/test_benchmark_gpu
 This script never imports rerun (the GPU machine has no rerun-sdk).
 
 Usage: ``.venv/bin/python benchmarks/gpu.py [--config configs/cat.yaml] [--batch 256] [--seconds 3]
-[--workers 8] [--no-compile]``
+[--workers 8] [--no-compile]``. ``--gpu-device cpu`` runs the "GPU" rows on the CPU, a smoke test of
+the whole flow on a machine without a GPU (``--config configs/cat_small.yaml --batch 4 --seconds 0.2``
+keeps it short; the CUDA-graph rows then report the CPU refusal as failed rows).
 """
 
 from __future__ import annotations
@@ -265,53 +267,60 @@ def main() -> int:
     ap.add_argument("--seconds", type=float, default=3.0)
     ap.add_argument("--workers", type=int, default=min(8, os.cpu_count() or 1))
     ap.add_argument("--no-compile", action="store_true", help="skip the torch.compile rows")
+    ap.add_argument("--gpu-device", default="cuda",
+                    help="where the GPU rows run (cpu: a smoke test of this script's flow on a machine without one)")
     args = ap.parse_args()
-    if not torch.cuda.is_available():
+    if args.gpu_device == "cuda" and not torch.cuda.is_available():
         print("benchmarks/gpu.py: no CUDA GPU is available on this machine (torch.cuda.is_available() is "
               "False): nothing was measured. Run it on a machine with a GPU.")
         return 0
-    gpu, cpu = torch.device("cuda"), torch.device("cpu")
+    gpu, cpu = torch.device(args.gpu_device), torch.device("cpu")
     print(f"GPU: {device_name(gpu)}; CPU baseline: {device_name(cpu)}; torch {torch.__version__}; "
           f"load average {os.getloadavg()[0]:.1f}", flush=True)
     rows: list[Row] = []
 
-    def add(r: Row | list[Row]) -> None:
-        for x in (r if isinstance(r, list) else [r]):
+    def add(fn, what: str, dev: str, setting: str) -> None:
+        """Run one measurement; a failure becomes a row that says why (the others still run)."""
+        try:
+            got = fn()
+        except Exception as err:  # e.g. inductor without a toolchain, a graph capture that fails
+            got = Row(what, dev, setting, float("nan"), "-", float("nan"), float("nan"),
+                      f"failed: {type(err).__name__}: {str(err).splitlines()[0][:90] if str(err) else ''}")
+        for x in (got if isinstance(got, list) else [got]):
             rows.append(x)
             print(format_table([x]).splitlines()[-1], flush=True)
 
-    b, sec = args.batch, args.seconds
-    add(measure_model(args.config, cpu, 16, InferenceOptions(), seconds=min(sec, 2.0), warmup=1))
-    add(measure_model(args.config, gpu, b, InferenceOptions(), sec))
-    add(measure_model(args.config, gpu, b, InferenceOptions(bf16=True), sec))
-    add(measure_model(args.config, gpu, b, InferenceOptions(bf16=True, channels_last=True), sec))
-    add(measure_model(args.config, gpu, b, InferenceOptions(bf16=True, channels_last=True, cuda_graphs=True,
-                                                            fixed_batch=b), sec))
+    b, sec, cfg = args.batch, args.seconds, args.config
+    add(lambda: measure_model(cfg, cpu, 16, InferenceOptions(), seconds=min(sec, 2.0), warmup=1), "model", "cpu",
+        "fp32")
+    model_options = [InferenceOptions(), InferenceOptions(bf16=True), InferenceOptions(bf16=True, channels_last=True),
+                     InferenceOptions(bf16=True, channels_last=True, cuda_graphs=True, fixed_batch=b)]
     if not args.no_compile:
-        for opt in (InferenceOptions(bf16=True, channels_last=True, compile=True),
-                    InferenceOptions(bf16=True, channels_last=True, compile=True, cuda_graphs=True, fixed_batch=b)):
-            try:
-                add(measure_model(args.config, gpu, b, opt, sec))
-            except Exception as err:  # inductor needs a working toolchain; say why not
-                rows.append(Row("model", "cuda", _describe(opt), float("nan"), "samples/s", float("nan"),
-                                float("nan"), f"failed: {type(err).__name__}: {str(err).splitlines()[0][:80]}"))
-                print(format_table(rows[-1:]).splitlines()[-1], flush=True)
+        model_options += [InferenceOptions(bf16=True, channels_last=True, compile=True),
+                          InferenceOptions(bf16=True, channels_last=True, compile=True, cuda_graphs=True,
+                                           fixed_batch=b)]
+    for opt in model_options:
+        add(lambda opt=opt: measure_model(cfg, gpu, b, opt, sec), "model", gpu.type, _describe(opt))
     with tempfile.TemporaryDirectory(prefix="cattraj_gpu_") as tmp:
         tmpdir = Path(tmp)
         logs = synthetic_logs(tmpdir, scenes=2)
         log = sorted(logs.glob("*.mcap"))[0]
-        ckpt = random_checkpoint(args.config, tmpdir)
-        add(measure_raster(log, cpu, sec, on_device=False))
-        add(measure_raster(log, cpu, sec, on_device=True))
-        add(measure_raster(log, gpu, sec, on_device=True))
+        ckpt = random_checkpoint(cfg, tmpdir)
+        add(lambda: measure_raster(log, cpu, sec, on_device=False), "raster", "cpu", "CPU (OpenCV)")
+        add(lambda: measure_raster(log, cpu, sec, on_device=True), "raster", "cpu", "device (torch)")
+        add(lambda: measure_raster(log, gpu, sec, on_device=True), "raster", gpu.type, "device (torch)")
         fast = InferenceOptions(bf16=True, channels_last=True)
-        add(measure_replay(log, ckpt, cpu, InferenceOptions(), device_raster=False, end_s=2.0))
-        add(measure_replay(log, ckpt, gpu, fast, device_raster=False))
-        add(measure_replay(log, ckpt, gpu, fast, device_raster=True))
-        add(measure_replay(log, ckpt, gpu, InferenceOptions(bf16=True, channels_last=True, cuda_graphs=True,
-                                                            fixed_batch=64), device_raster=True))
-        add(measure_train_input(logs, args.config, cpu, 8, args.workers, tmpdir / "cache_cpu", min(sec, 2.0)))
-        add(measure_train_input(logs, args.config, gpu, args.train_batch, args.workers, tmpdir / "cache", sec))
+        graphs = InferenceOptions(bf16=True, channels_last=True, cuda_graphs=True, fixed_batch=64)
+        add(lambda: measure_replay(log, ckpt, cpu, InferenceOptions(), device_raster=False, end_s=2.0),
+            "replay e2e", "cpu", "fp32, CPU raster")
+        add(lambda: measure_replay(log, ckpt, gpu, fast, device_raster=False), "replay e2e", gpu.type, "CPU raster")
+        add(lambda: measure_replay(log, ckpt, gpu, fast, device_raster=True), "replay e2e", gpu.type, "device raster")
+        add(lambda: measure_replay(log, ckpt, gpu, graphs, device_raster=True), "replay e2e", gpu.type,
+            "cuda graphs, device raster")
+        add(lambda: measure_train_input(logs, cfg, cpu, 8, args.workers, tmpdir / "cache_cpu", min(sec, 2.0)),
+            "train input", "cpu", "loader / train step")
+        add(lambda: measure_train_input(logs, cfg, gpu, args.train_batch, args.workers, tmpdir / "cache", sec),
+            "train input", gpu.type, "loader / train step")
     print()
     print(format_table(rows))
     return 0
