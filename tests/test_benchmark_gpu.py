@@ -37,6 +37,7 @@ def one_log(synth_logs, tmp_path_factory) -> Path:
     return out
 
 
+@pytest.mark.slow
 def test_measurements_run_on_the_cpu(gpu, one_log, tmp_path) -> None:
     torch.set_num_threads(1)
     cpu = torch.device("cpu")
