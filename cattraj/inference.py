@@ -121,7 +121,9 @@ class InferenceModule(torch.nn.Module):
 
     def _graphed(self, batch: Batch) -> PredictionOutput:
         if self._graph is None:
-            self._static_in = batch
+            # The graph's own input tensors (a copy: later calls write into them, never into a caller's).
+            self._static_in = replace(batch, **{n: getattr(batch, n).clone() for n in Batch.TENSOR_FIELDS})
+            batch = self._static_in
             stream = torch.cuda.Stream(self.device)
             stream.wait_stream(torch.cuda.current_stream(self.device))
             with torch.cuda.stream(stream):
