@@ -84,7 +84,10 @@ def info(
 @app.command("eval")
 def eval_cmd(
     logs: Path = typer.Argument(..., help="Folder of cattraj .mcap logs (one per scene)."),
-    model: str = typer.Option("cv", "--model", help="cv, oracle, or a checkpoint PATH.pt."),
+    model: Optional[str] = typer.Option(None, "--model", help="cv (the default), oracle, or a checkpoint PATH.pt."),
+    predictions: Optional[Path] = typer.Option(None, "--predictions", help="Score this nuScenes submission "
+                                               "JSON (global frame, every target of the selection) instead "
+                                               "of running a model."),
     out: Path = typer.Option(..., "--out", help="Folder for predictions.json, metrics.json, samples.csv."),
     split: Optional[str] = typer.Option(None, "--split", help="The challenge targets of this split "
                                         "(mini_train, mini_val, train, train_val, val)."),
@@ -96,12 +99,13 @@ def eval_cmd(
 ) -> None:
     """Evaluate a model on logs: nuScenes submission, devkit-exact metrics (overall and per class).
 
-    Give exactly one of --split (the challenge targets) or --targets (by rule).
+    Give exactly one of --split (the challenge targets) or --targets (by rule), and --model or
+    --predictions (a submission file to score).
     """
     from cattraj.evaluation import run_eval
 
     run_eval(logs=logs, model=model, out=out, split=split, targets=targets, device=device,
-             batch_size=batch_size, workers=workers)
+             batch_size=batch_size, workers=workers, predictions=predictions)
 
 
 @app.command("compare")

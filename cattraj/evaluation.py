@@ -317,11 +317,14 @@ def evaluate_logs(logs_dir: Path | str, predictor: Any, split: str | None = None
                       timings=timings)
 
 
-def run_eval(logs: Path | str, model: str, out: Path | str, split: str | None = None,
+def run_eval(logs: Path | str, model: str | None, out: Path | str, split: str | None = None,
              targets: str | None = None, device: str = "auto", batch_size: int = DEFAULT_BATCH_SIZE,
-             workers: int = 0, progress: bool | None = None, echo: bool = True) -> EvalResult:
-    """``cattraj eval``: evaluate ``model`` (``cv``, ``oracle`` or ``PATH.pt``) on the logs in ``logs``,
-    write ``predictions.json``, ``metrics.json`` and ``samples.csv`` into ``out`` and print the table.
+             workers: int = 0, progress: bool | None = None, echo: bool = True,
+             predictions: Path | str | None = None) -> EvalResult:
+    """``cattraj eval``: evaluate ``model`` (``cv``, ``oracle`` or ``PATH.pt``; None = ``cv``) on the
+    logs in ``logs``, or score the submission file ``predictions`` instead of running a model
+    (:func:`cattraj.evaluation_submission.score_submission`); write ``predictions.json``,
+    ``metrics.json`` and ``samples.csv`` into ``out`` and print the table.
 
     Every input is checked before anything is written; on any error no output file appears.
     """
@@ -331,12 +334,22 @@ def run_eval(logs: Path | str, model: str, out: Path | str, split: str | None = 
     check_out_dir(out)
     log_paths(logs)
     resolve_selection(split, targets, logs)
-    dev = resolve_device(device)
-    if model.endswith(".pt") and not Path(model).is_file():
-        raise CattrajError(f"--model {model}: checkpoint file not found")
-    predictor = load_predictor(model, dev)
-    result = evaluate_logs(logs, predictor, split=split, targets=targets, batch_size=batch_size,
-                           progress=progress, workers=workers, device=dev, model_name=model)
+    if predictions is not None:
+        from cattraj.evaluation_submission import score_submission
+
+        if model is not None:
+            raise CattrajError(f"give --model or --predictions, not both (--model {model}, "
+                               f"--predictions {predictions})")
+        dev = torch.device("cpu")
+        result = score_submission(logs, predictions, split=split, targets=targets)
+    else:
+        model = "cv" if model is None else model
+        dev = resolve_device(device)
+        if model.endswith(".pt") and not Path(model).is_file():
+            raise CattrajError(f"--model {model}: checkpoint file not found")
+        predictor = load_predictor(model, dev)
+        result = evaluate_logs(logs, predictor, split=split, targets=targets, batch_size=batch_size,
+                               progress=progress, workers=workers, device=dev, model_name=model)
     write_outputs(result, out)
     if echo:
         print(format_table(result))
