@@ -20,7 +20,8 @@ global 0.1 m grid (:mod:`cattraj.raster_map`) and a sample costs:
   edges are the devkit's), coloured by the heading of the lane under each pixel, read (nearest)
   from the scene's pre-drawn heading image and looked up in a hue table for the target's heading;
 * the boxes drawn as the devkit draws them (``cv2.fillPoly`` of its integer ``boxPoints`` corners on
-  the canvas, :mod:`cattraj.raster_agents`) and warped bilinearly, only where boxes are.
+  the canvas, :mod:`cattraj.raster_agents`) and warped bilinearly in one call, over the part of the
+  window that the boxes' canvas bounding box reaches.
 
 Drawing lanes and boxes on the devkit's own canvas rather than straight into the window is what
 makes them agree with it along their edges: the devkit snaps every lane point and box corner to
@@ -296,17 +297,15 @@ class Rasterizer:
         drawn = draw_boxes(agent_canvas, boxes, geom, int(scene.ann_instance[target_ann]),
                            np.array([x, y]), yaw, to_window)
         if drawn is not None:
-            window_boxes, canvas_boxes = drawn
-            for c0, r0, c1, r1 in window_boxes:
-                part = to_window.copy()
-                part[:, 2] -= (c0, r0)
-                agents = cv2.warpAffine(agent_canvas, part, (c1 - c0, r1 - r0), flags=cv2.INTER_LINEAR,
-                                        borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-                _combine(out[r0:r1, c0:c1], agents)
-                if layers is not None:
-                    layers["agents"][r0:r1, c0:c1] = agents
-            for u0, v0, u1, v1 in canvas_boxes:
-                agent_canvas[v0:v1, u0:u1] = 0
+            (c0, r0, c1, r1), (u0, v0, u1, v1) = drawn
+            part = to_window.copy()
+            part[:, 2] -= (c0, r0)
+            agents = cv2.warpAffine(agent_canvas, part, (c1 - c0, r1 - r0), flags=cv2.INTER_LINEAR,
+                                    borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+            _combine(out[r0:r1, c0:c1], agents)
+            if layers is not None:
+                layers["agents"][r0:r1, c0:c1] = agents
+            agent_canvas[v0:v1, u0:u1] = 0
         if layers is not None:
             layers["image"] = out.copy()
 

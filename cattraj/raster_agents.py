@@ -15,6 +15,7 @@ bilinear interpolation, as the devkit rotates its whole canvas (``cattraj.raster
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import cv2
@@ -145,7 +146,7 @@ Box = tuple[int, int, int, int]
 
 def draw_boxes(canvas: np.ndarray, boxes: SampleBoxes, geom: WindowGeometry, target_instance: int,
                target_xy: np.ndarray, target_yaw: float,
-               to_window: np.ndarray) -> tuple[list[Box], list[Box]] | None:
+               to_window: np.ndarray) -> tuple[Box, Box] | None:
     """Fill the sample's boxes for one target into ``canvas`` (``(N, N, 3)`` uint8, all zero).
 
     The target instance's boxes are red (faded), the others by category; later boxes cover earlier
@@ -153,10 +154,11 @@ def draw_boxes(canvas: np.ndarray, boxes: SampleBoxes, geom: WindowGeometry, tar
     canvas -> window map (:meth:`WindowGeometry.canvas_to_output`).
 
     Returns:
-        None when nothing was drawn, else ``(window_boxes, canvas_boxes)``: output-window boxes
-        ``(c0, r0, c1, r1)`` (end-exclusive) that together hold every pixel the drawn boxes reach
-        after the bilinear warp (one per agent, or one for all when that is smaller), and the canvas
-        boxes ``(u0, v0, u1, v1)`` that were drawn on (callers re-zero them).
+        None when nothing was drawn in reach of the window, else ``(window_box, canvas_box)``: the
+        output-window box ``(c0, r0, c1, r1)`` (end-exclusive) that holds every pixel the drawn
+        boxes reach after the bilinear warp, and the canvas box ``(u0, v0, u1, v1)`` that was drawn
+        on (callers re-zero it). One box for all agents: one warp of their union costs less than a
+        warp per agent (per-call overhead and bookkeeping dominate at these sizes).
     """
     if len(boxes) == 0:
         return None
@@ -167,34 +169,24 @@ def draw_boxes(canvas: np.ndarray, boxes: SampleBoxes, geom: WindowGeometry, tar
         return None
     corners = canvas_corners(boxes, geom, target_xy, which)
     pts = corners.astype(np.int32)
-    instance = boxes.instance[which]
-    is_target = (instance == target_instance).tolist()
+    is_target = (boxes.instance[which] == target_instance).tolist()
+    fill, col_t, col_o = cv2.fillPoly, boxes.colour_target, boxes.colour_other
     for k, p, t in zip(which.tolist(), pts, is_target):
-        cv2.fillPoly(canvas, [p], boxes.colour_target[k] if t else boxes.colour_other[k])
-    # Canvas boxes per agent (an agent's boxes are consecutive), and their images in the window (the
-    # rotated canvas box holds all its corners).
-    starts = np.flatnonzero(np.concatenate([[True], instance[1:] != instance[:-1]]))
-    lo_can = np.minimum.reduceat(corners.min(axis=1), starts)
-    hi_can = np.maximum.reduceat(corners.max(axis=1), starts)
-    rect = np.stack([lo_can, np.stack([hi_can[:, 0], lo_can[:, 1]], 1), hi_can,
-                     np.stack([lo_can[:, 0], hi_can[:, 1]], 1)], axis=1)
+        fill(canvas, [p], col_t[k] if t else col_o[k])
+    # The canvas box of every corner, and its image in the window (the rotated canvas box holds
+    # all corners; 2 px of slack below and 3 above for the bilinear footprint and rounding).
+    flat = corners.reshape(-1, 2)
+    (ulo, vlo), (uhi, vhi) = flat.min(axis=0).tolist(), flat.max(axis=0).tolist()
+    rect = np.array([[ulo, vlo], [uhi, vlo], [uhi, vhi], [ulo, vhi]])
     out = rect @ to_window[:, :2].T + to_window[:, 2]
     n, size = geom.canvas_px, geom.size_px
-    lo = np.clip(np.floor(out.min(axis=1)) - 2, 0, size).astype(np.int64)
-    hi = np.clip(np.ceil(out.max(axis=1)) + 3, 0, size).astype(np.int64)
-    ulo = np.clip(lo_can, 0, n).astype(np.int64)
-    uhi = np.clip(hi_can + 1, 0, n).astype(np.int64)
-    canvas_boxes = [(int(a), int(b), int(c), int(d)) for (a, b), (c, d) in zip(ulo, uhi)]
-    area = np.clip(hi - lo, 0, None).prod(axis=1)
-    keep = area > 0
-    if not keep.any():
-        for u0, v0, u1, v1 in canvas_boxes:
-            canvas[v0:v1, u0:u1] = 0
+    (c0, r0), (c1, r1) = out.min(axis=0).tolist(), out.max(axis=0).tolist()
+    c0, r0 = min(max(math.floor(c0) - 2, 0), size), min(max(math.floor(r0) - 2, 0), size)
+    c1, r1 = min(max(math.ceil(c1) + 3, 0), size), min(max(math.ceil(r1) + 3, 0), size)
+    canvas_box = (min(max(int(ulo), 0), n), min(max(int(vlo), 0), n),
+                  min(max(int(uhi) + 1, 0), n), min(max(int(vhi) + 1, 0), n))
+    if c1 <= c0 or r1 <= r0:
+        u0, v0, u1, v1 = canvas_box
+        canvas[v0:v1, u0:u1] = 0
         return None
-    lo, hi = lo[keep], hi[keep]
-    union_lo, union_hi = lo.min(axis=0), hi.max(axis=0)
-    if int(area[keep].sum()) >= int((union_hi - union_lo).prod()):
-        window_boxes = [(int(union_lo[0]), int(union_lo[1]), int(union_hi[0]), int(union_hi[1]))]
-    else:
-        window_boxes = [(int(a), int(b), int(c), int(d)) for (a, b), (c, d) in zip(lo, hi)]
-    return window_boxes, canvas_boxes
+    return (c0, r0, c1, r1), canvas_box
