@@ -6,15 +6,16 @@ A live viewer (``--connect`` or ``--rerun``) and the ``--save`` file are two sep
 streams with the same recording id, so the network can never hold up or spoil the file: rerun's
 gRPC client waits without end for a viewer that accepted the connection and then stopped reading
 (``rr.disconnect`` never returns, nor does the process's exit-time flush), and keeps retrying one
-that went away. The live stream is therefore closed with a deadline (:data:`LIVE_CLOSE_TIMEOUT_S`);
-a viewer that does not take the whole recording by then is abandoned with one warning on stderr,
-and the replay ends normally (exit code 0) with a complete ``--save`` file.
+that went away. So the file is closed first, and the live stream only gets a flush with a
+deadline (:data:`LIVE_CLOSE_TIMEOUT_S`; it fails when the data could not all be sent) and is never
+disconnected: it ends with the process (see :func:`_leave_open`). A viewer that did not take the
+whole recording gets one warning line on stderr; the replay ends normally (exit code 0) with a
+complete ``--save`` file.
 """
 
 from __future__ import annotations
 
 import sys
-import threading
 from dataclasses import replace
 
 from cattraj.logformat import LogHeader
@@ -42,6 +43,24 @@ def describe(run: RunInfo, header: LogHeader) -> str:
         header.description,
     ]
     return "\n".join(lines)
+
+
+def _leave_open(live: RerunRecorder) -> None:
+    """Never disconnect the live stream: it ends with the process. rr.disconnect (also run by a
+    RecordingStream's ``__del__``, and for every stream by rerun's exit-time hook) waits without end
+    on a viewer that accepted the connection and stopped reading, and a thread left waiting in it
+    hangs the interpreter's exit. Once the flush has sent everything (or failed), nothing is lost by
+    not disconnecting; so the stream's Python object is leaked on purpose (one extra reference,
+    never released) and rerun's exit hook is dropped (every other stream of the replay is closed
+    explicitly before)."""
+    import ctypes
+
+    import rerun as rr
+
+    rec = getattr(live, "_rec", None)
+    if rec is not None:
+        ctypes.pythonapi.Py_IncRef(ctypes.py_object(rec))
+    rr.unregister_shutdown()
 
 
 class RerunSink:
@@ -85,40 +104,25 @@ class RerunSink:
     def close(self, summary: ReplaySummary | None, ok: bool) -> None:
         live, self.live = self.live, None
         file, self.file = self.file, None
+        # The file first: it never waits on the network, and a live stream stuck in rr.disconnect
+        # can hold rerun's locks that another disconnect needs.
         try:
-            if live is not None:
-                self._close_live(live, ok)
-        finally:
             if file is not None:
                 file.close(ok=ok)
+        finally:
+            if live is not None:
+                self._close_live(live, ok)
 
     def _close_live(self, live: RerunRecorder, ok: bool) -> None:
-        """Close the live stream within the deadline, or abandon it with one warning."""
-        timeout = self.live_close_timeout_s
+        """Flush the live stream within the deadline, then leave it open for the process's exit."""
         failure: list[str] = []
         try:
-            live.rec.flush(timeout_sec=timeout)  # raises when the data could not all be sent in time
+            if ok:
+                live.send_blueprint(with_attention=False)  # what RerunRecorder.close() sends first
+            live.rec.flush(timeout_sec=self.live_close_timeout_s)  # raises when not all was sent in time
         except Exception as err:  # rerun raises a bare RuntimeError ("Flush timed out ...")
             failure.append(str(err) or type(err).__name__)
-
-        def closer() -> None:
-            try:
-                live.close(ok=ok)
-            except Exception as err:
-                failure.append(str(err) or type(err).__name__)
-
-        # rr.disconnect on a stalled connection never returns: close in a daemon thread and wait
-        # at most the deadline (half of it when the flush has already failed).
-        t = threading.Thread(target=closer, name="cattraj-rerun-live-close", daemon=True)
-        t.start()
-        t.join(timeout / 2 if failure else timeout)
-        if t.is_alive():
-            failure.append(f"the connection did not close within {timeout:g} s")
-            # rerun's exit-time hook flushes every stream, this stalled one too, and would hang the
-            # process at exit; every other stream of this replay is already closed.
-            import rerun as rr
-
-            rr.unregister_shutdown()
+        _leave_open(live)
         if failure:
             self.live_failure = "; ".join(failure)
             saved = f"; --save {self.options.save} is complete" if self.options.save is not None and ok else ""
