@@ -12,6 +12,7 @@ from __future__ import annotations
 import json
 import os
 import random
+import select
 import signal
 import socket
 import subprocess
@@ -248,16 +249,29 @@ def _grpc_server(port: int) -> subprocess.Popen:
             "print('up', flush=True); time.sleep(600)")
     proc = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.DEVNULL,
                             env=_env(), text=True, start_new_session=True)
-    assert proc.stdout is not None and proc.stdout.readline().strip() == "up"
+    assert proc.stdout is not None
+    ready, _, _ = select.select([proc.stdout], [], [], 90)
+    if not ready or proc.stdout.readline().strip() != "up":
+        _kill_group(proc)
+        raise AssertionError("the test's rerun gRPC server did not start")
     return proc
+
+
+def _same_rows(rows: dict[str, int], ref: dict[str, int], log_entity: str) -> bool:
+    """Rows per entity equal to the reference's, but the text log: a paced replay that falls behind
+    adds 'late' warnings there (timing, not data), so it may hold more."""
+    others = {k: v for k, v in rows.items() if k != log_entity}
+    return others == {k: v for k, v in ref.items() if k != log_entity} and \
+        rows.get(log_entity, 0) >= ref.get(log_entity, 0)
 
 
 def test_replay_survives_a_viewer_that_goes_away(tmp_path):
     """``cattraj replay --connect URL --save OUT.rrd`` against four viewers that fail: a real gRPC
     server SIGKILLed mid-replay, a port that accepts and closes, a port that accepts and never
-    answers, and a port with nothing listening. Every run finishes (exit 0, the summary counts
-    every sample, one warning line naming the viewer) well within a deadline, and the ``.rrd``
-    reads back with one world row per sample, equal to a run without a viewer."""
+    answers, and a port with nothing listening (and, as a control, a server that stays: no
+    warning). Every run finishes (exit 0, the summary counts every sample, at most one warning
+    line naming the viewer) well within a deadline, and the ``.rrd`` reads back with one row per
+    sample, equal to a run without a viewer."""
     from tests.replay_helpers import road_scene, rows_per_entity, write_log
     from viz import layout
 
@@ -269,12 +283,12 @@ def test_replay_survives_a_viewer_that_goes_away(tmp_path):
                                 stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 
     # The four replays run at once (they mostly wait on the network), the reference beside them.
-    modes = ("killed", "close", "stall", "gone")
+    modes = ("killed", "close", "stall", "gone", "alive")
     servers: dict[str, subprocess.Popen] = {}
     listeners: dict[str, _Listener] = {}
     procs: dict[str, subprocess.Popen] = {}
     for mode in modes:
-        if mode == "killed":
+        if mode in ("killed", "alive"):
             port = _free_port()
             servers[mode] = _grpc_server(port)
         else:
@@ -319,16 +333,21 @@ def test_replay_survives_a_viewer_that_goes_away(tmp_path):
         out = tmp_path / f"{mode}.rrd"
         warned = [ln for ln in err.splitlines() if ln.startswith("warning: the viewer at")]
         summary_ok = f"replayed {n} samples" in err
-        rows_ok = out.is_file() and rows_per_entity(out) == ref_rows
-        results.append((mode, proc.returncode, round(ended[mode], 1), summary_ok and len(warned) <= 1, rows_ok))
+        rows_ok = out.is_file() and _same_rows(rows_per_entity(out), ref_rows, layout.LOG)
+        good = summary_ok and (len(warned) == 0 if mode == "alive" else len(warned) <= 1)
+        results.append((mode, proc.returncode, round(ended[mode], 1), good, rows_ok))
     for lst in listeners.values():
         lst.stop()
+    _kill_group(servers["alive"])
     ok = sum(1 for _, code, _, good, rows in results if code == 0 and good and rows)
     record(FAULTS, "replay --connect to a viewer that goes away, with --save", tried=len(results), ok=ok,
            outcome=("every replay finished (exit 0, every sample counted, at most one warning line), and each "
                     f".rrd read back with the {n} samples of a run without a viewer" if ok == len(results)
-                    else "a replay hung, failed or wrote an incomplete .rrd"),
-           viewers="gRPC server SIGKILLed mid-run; accept+close; accept+never answer; nothing listening",
+                    else "not as required: " + ", ".join(
+                        f"{m} (exit {c}{'' if g else ', summary or warning wrong'}{'' if r else ', .rrd wrong'})"
+                        for m, c, _, g, r in results if not (c == 0 and g and r))),
+           viewers="gRPC server SIGKILLed mid-run; accept+close; accept+never answer; nothing listening; "
+                   "a gRPC server that stays (control: no warning)",
            wall_s_from_start={m: w for m, _, w, _, _ in results}, viewer_killed_mid_replay=killed_mid_run)
     assert killed_mid_run, "the replay finished before its viewer was killed"
     for mode, code, wall, good, rows in results:
