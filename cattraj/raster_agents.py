@@ -175,8 +175,8 @@ def draw_boxes(canvas: np.ndarray, boxes: SampleBoxes, geom: WindowGeometry, tar
         fill(canvas, [p], col_t[k] if t else col_o[k])
     # The canvas box of every corner, and its image in the window (the rotated canvas box holds
     # all corners; 2 px of slack below and 3 above for the bilinear footprint and rounding).
-    flat = corners.reshape(-1, 2)
-    (ulo, vlo), (uhi, vhi) = flat.min(axis=0).tolist(), flat.max(axis=0).tolist()
+    ulo, vlo, w, h = cv2.boundingRect(pts.reshape(-1, 2))  # min and max in one C call
+    uhi, vhi = ulo + w - 1, vlo + h - 1
     rect = np.array([[ulo, vlo], [uhi, vlo], [uhi, vhi], [ulo, vhi]])
     out = rect @ to_window[:, :2].T + to_window[:, 2]
     n, size = geom.canvas_px, geom.size_px
