@@ -12,8 +12,9 @@ How it is drawn differs: the devkit rebuilds shapely polygons of the whole map f
 rasterises, rotates and combines float64 canvases; here each scene's map is coloured once on its
 global 0.1 m grid (:mod:`cattraj.raster_map`) and a sample costs:
 
-* one ``cv2.warpAffine`` (nearest) of the coloured polygon layers into the target's window, through
-  the devkit's ``get_map_mask`` pixel frame (:mod:`cattraj.raster_geometry`);
+* one ``cv2.warpAffine`` (nearest) of the polygon layers' label image into the target's window,
+  through the devkit's ``get_map_mask`` pixel frame (:mod:`cattraj.raster_geometry`), coloured by
+  ``cv2.applyColorMap``;
 * the lanes' coverage drawn exactly as the devkit draws it (one ``cv2.polylines`` call: the lane
   pieces near the window, snapped to its canvas with ``int``, 5 px thick) on a scratch canvas and
   warped bilinearly into the window as the devkit rotates its canvas (so the softened, cut-off
@@ -54,9 +55,9 @@ import numpy as np
 
 from cattraj.errors import CattrajError
 from cattraj.raster_agents import SampleBoxes, draw_boxes, sample_boxes
-from cattraj.raster_colours import lane_hue_lut
+from cattraj.raster_colours import lane_hue_colormap
 from cattraj.raster_geometry import WindowGeometry
-from cattraj.raster_map import MapImages, build_map_images, map_bounds
+from cattraj.raster_map import STATIC_PALETTE, MapImages, build_map_images, map_bounds
 from cattraj.scene import Scene
 
 #: The devkit's ``cv2.line`` thickness for lanes, in raster pixels.
@@ -270,8 +271,9 @@ class Rasterizer:
         to_window = geom.canvas_to_output(yaw)
         # Polygon layers: nearest samples of the coloured global grid.
         m_static = geom.static_to_grid(x, y, yaw, maps.static_resolution, maps.origin_xy)
-        cv2.warpAffine(maps.static_rgb, m_static, size, dst=out, flags=cv2.INTER_NEAREST | inverse,
-                       borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        labels = cv2.warpAffine(maps.static_label, m_static, size, flags=cv2.INTER_NEAREST | inverse,
+                                borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        cv2.applyColorMap(labels, STATIC_PALETTE, dst=out)
         if layers is not None:
             layers["static"] = out.copy()
             layers["lanes"] = np.zeros_like(out)
@@ -288,10 +290,10 @@ class Rasterizer:
                 m_lanes = geom.lanes_to_grid(x, y, yaw, maps.code_resolution, maps.origin_xy)
                 code = cv2.warpAffine(maps.lane_code, m_lanes, size, flags=cv2.INTER_NEAREST | inverse,
                                       borderMode=cv2.BORDER_CONSTANT, borderValue=0)
-                # Three single-channel lookups (OpenCV's 3-channel LUT is several times slower), merged,
-                # then one 3-channel multiply by the coverage (fewer calls than one per channel).
-                lut = lane_hue_lut(yaw)
-                colour = cv2.merge([cv2.LUT(code, lut[k]) for k in range(3)])
+                # One RGB table lookup of the one-channel codes (applyColorMap: cheaper than three
+                # single-channel LUTs and a merge, several times cheaper than a 3-channel LUT), then
+                # one 3-channel multiply by the coverage.
+                colour = cv2.applyColorMap(code, lane_hue_colormap(yaw))
                 lanes = cv2.multiply(colour, cv2.merge([cov, cov, cov]), scale=1.0 / 255.0)
                 _combine(out, lanes)
                 if layers is not None:

@@ -131,3 +131,10 @@ def lane_hue_lut(agent_yaw: float) -> np.ndarray:
     """
     steps = np.rint((agent_yaw - _CODE_YAW) * (_DIFF_STEPS / (2.0 * np.pi))).astype(np.int64) % _DIFF_STEPS
     return np.ascontiguousarray(_DIFF_TABLE[steps].T)
+
+
+def lane_hue_colormap(agent_yaw: float) -> np.ndarray:
+    """``(256, 1, 3)`` uint8: :func:`lane_hue_lut` as one RGB table for ``cv2.applyColorMap`` (lane
+    code -> lane colour for a target of ``agent_yaw``)."""
+    steps = np.rint((agent_yaw - _CODE_YAW) * (_DIFF_STEPS / (2.0 * np.pi))).astype(np.int64) % _DIFF_STEPS
+    return _DIFF_TABLE[steps][:, None, :]

@@ -5,8 +5,9 @@ A scene's :class:`~cattraj.scene.MapLayers` hold binary masks on the global 0.1 
 full-map mask; rows grow with y) and lane centrelines as 1 m poses. From them we build, once per
 scene and raster resolution (:class:`MapImages`):
 
-* ``static_rgb``: the polygon layers coloured and stacked in the devkit's order (drivable area white,
-  then crossings grey, then walkways blue, each covering the ones before);
+* ``static_label``: the polygon layers stacked in the devkit's order (drivable area, then crossings,
+  then walkways, each covering the ones before) as labels of their colours (:data:`STATIC_PALETTE`:
+  white, grey, blue);
 * ``lane_code``: the heading of the lane segment the devkit draws last at each pixel (it colours a
   segment by its start pose), as a :func:`~cattraj.raster_colours.lane_code`, drawn with ``cv2.line``
   at the devkit's thickness in the devkit's order (lanes, then lane connectors) and spread two
@@ -15,10 +16,10 @@ scene and raster resolution (:class:`MapImages`):
   as one array of points with per-piece offsets, centres and radii, so that a sample can pick the
   pieces its window meets with a few vectorised comparisons and draw little outside it.
 
-Per sample the rasterizer warps ``static_rgb`` and ``lane_code`` into the target's window and draws
-the lane lines' coverage itself (``cattraj.raster``). About four bytes per grid pixel (an RGB image
-rather than a label image and a colour lookup per sample: OpenCV's 3-channel LUT costs more than
-the warp itself).
+Per sample the rasterizer warps ``static_label`` and ``lane_code`` into the target's window, colours
+the warped labels with ``cv2.applyColorMap`` (a one-channel image through a 256-entry RGB table, a
+third of the cost of OpenCV's 3-channel LUT) and draws the lane lines' coverage itself
+(``cattraj.raster``). About 1.25 bytes per grid pixel.
 """
 
 from __future__ import annotations
@@ -38,6 +39,13 @@ _SHIFT = 4
 PIECE_POINTS = 16
 
 
+#: ``(256, 1, 3)`` uint8 RGB colour of each ``static_label`` (a :func:`cv2.applyColorMap` table).
+STATIC_PALETTE = np.zeros((256, 1, 3), dtype=np.uint8)
+for _label, (_name, _colour) in enumerate(MAP_LAYER_COLOURS, start=1):
+    STATIC_PALETTE[_label, 0] = _colour
+STATIC_PALETTE.setflags(write=False)
+
+
 @dataclass(frozen=True)
 class MapImages:
     """One scene's map, coloured, on a crop of the global grid.
@@ -45,10 +53,13 @@ class MapImages:
     Attributes:
         origin_xy: the global ``(x, y)`` (metres) that pixel ``(0, 0)`` of both images samples; pixel
             ``(i, j)`` samples ``origin_xy + (j, i) * resolution`` of its image.
-        static_resolution: metres per pixel of ``static_rgb`` (the map layers' grid).
+        static_resolution: metres per pixel of ``static_label`` (the map layers' grid).
         code_resolution: metres per pixel of ``lane_code``: the grid's times ``step``.
         step: ``lane_code`` keeps every ``step``-th grid pixel (1, or more for coarse rasters).
-        static_rgb: ``(H, W, 3)`` uint8 RGB, the coloured polygon layers.
+        static_label: ``(H, W)`` uint8, the topmost polygon layer at each pixel as an index into
+            :data:`STATIC_PALETTE` (0 none, then the layers of ``MAP_LAYER_COLOURS`` from 1): one byte
+            a pixel, a third of the memory an RGB image takes, and a third of the memory traffic
+            of the per-sample nearest warp; :func:`cv2.applyColorMap` colours the warped window.
         lane_code: ``(H', W')`` uint8 lane heading codes (meaningful on and near the lane lines).
         lane_thickness_px: the ``cv2.line`` thickness the codes were drawn with, in grid pixels.
         piece_points: ``(n, 2)`` float64, the centreline points (global x, y) of every lane piece, piece
@@ -62,7 +73,7 @@ class MapImages:
     static_resolution: float
     code_resolution: float
     step: int
-    static_rgb: np.ndarray
+    static_label: np.ndarray
     lane_code: np.ndarray
     lane_thickness_px: int
     piece_points: np.ndarray
@@ -71,13 +82,18 @@ class MapImages:
     piece_radii: np.ndarray
 
     @property
+    def static_rgb(self) -> np.ndarray:
+        """``(H, W, 3)`` uint8 RGB, the coloured polygon layers (made from ``static_label`` on each call)."""
+        return cv2.applyColorMap(self.static_label, STATIC_PALETTE)
+
+    @property
     def shape(self) -> tuple[int, int]:
-        """``(H, W)`` of ``static_rgb``."""
-        return int(self.static_rgb.shape[0]), int(self.static_rgb.shape[1])
+        """``(H, W)`` of ``static_label``."""
+        return int(self.static_label.shape[0]), int(self.static_label.shape[1])
 
     @property
     def nbytes(self) -> int:
-        return self.static_rgb.nbytes + self.lane_code.nbytes + self.piece_points.nbytes
+        return self.static_label.nbytes + self.lane_code.nbytes + self.piece_points.nbytes
 
 
 def _crop_box(layers: MapLayers, bounds_xy: tuple[float, float, float, float]) -> tuple[int, int, int, int]:
@@ -89,10 +105,11 @@ def _crop_box(layers: MapLayers, bounds_xy: tuple[float, float, float, float]) -
 
 
 def _static_image(layers: MapLayers, box: tuple[int, int, int, int], step: int) -> np.ndarray:
-    """The coloured layers on grid pixels ``box[0] + step * j``, ``box[1] + step * i``."""
+    """The layers' labels (:data:`STATIC_PALETTE` indices) on grid pixels ``box[0] + step * j``,
+    ``box[1] + step * i``; later layers cover earlier ones."""
     j0, i0, j1, i1 = box
     shape = (len(range(i0, i1, step)), len(range(j0, j1, step)))
-    out = np.zeros(shape + (3,), dtype=np.uint8)
+    out = np.zeros(shape, dtype=np.uint8)
     if not layers.masks:
         return out
     col0, row0 = layers.origin_px
@@ -107,10 +124,10 @@ def _static_image(layers: MapLayers, box: tuple[int, int, int, int], step: int) 
     src_rows = slice(rows[ri[0]], rows[ri[-1]] + 1, step)
     src_cols = slice(cols[ci[0]], cols[ci[-1]] + 1, step)
     dst = out[ri[0]:ri[-1] + 1, ci[0]:ci[-1] + 1]
-    for name, colour in MAP_LAYER_COLOURS:
+    for label, (name, _colour) in enumerate(MAP_LAYER_COLOURS, start=1):
         mask = layers.masks.get(name)
         if mask is not None:
-            dst[mask[src_rows, src_cols] != 0] = colour
+            dst[mask[src_rows, src_cols] != 0] = label
     return out
 
 
@@ -209,6 +226,6 @@ def build_map_images(layers: MapLayers, bounds_xy: tuple[float, float, float, fl
     else:
         points, offsets, centres, radii = np.zeros((0, 2)), np.zeros(1, np.int64), np.zeros((0, 2)), np.zeros(0)
     return MapImages(origin_xy=origin, static_resolution=res, code_resolution=res * step, step=step,
-                     static_rgb=static, lane_code=code,
+                     static_label=static, lane_code=code,
                      lane_thickness_px=thickness, piece_points=points, piece_offsets=offsets,
                      piece_centres=centres, piece_radii=radii)
