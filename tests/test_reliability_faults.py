@@ -53,6 +53,7 @@ def _kill_group(proc: subprocess.Popen) -> None:
 # The converter killed at random points (extends tests/test_convert.py's single kill)
 
 
+@pytest.mark.slow
 def test_converter_killed_at_random_points_with_two_jobs(synth_root, synth_logs, synth_scenes, tmp_path):
     """SIGKILL ``convert --jobs 2`` (its whole process group) at seeded random moments, rerunning
     into the same folder each time; then an uninterrupted rerun. After every kill only complete
@@ -129,6 +130,7 @@ def _weights(path: Path) -> dict[str, torch.Tensor]:
     return load_checkpoint(path)["model"]
 
 
+@pytest.mark.slow
 def test_training_killed_and_resumed_reaches_the_uninterrupted_weights(synth_logs, tmp_path):
     """SIGKILL a ``cattraj train`` process at a random moment after its first checkpoint, resume
     with ``--resume`` (killed again at random, ``kills`` times), then let it finish: ``last.pt`` and
@@ -265,6 +267,7 @@ def _same_rows(rows: dict[str, int], ref: dict[str, int], log_entity: str) -> bo
         rows.get(log_entity, 0) >= ref.get(log_entity, 0)
 
 
+@pytest.mark.slow
 def test_replay_survives_a_viewer_that_goes_away(tmp_path):
     """``cattraj replay --connect URL --save OUT.rrd`` against four viewers that fail: a real gRPC
     server SIGKILLed mid-replay, a port that accepts and closes, a port that accepts and never
