@@ -151,8 +151,9 @@ class Rasterizer:
     """Renders rasters of a :class:`~cattraj.scene.Scene`'s targets (see the module docstring).
 
     Caches, keyed by object identity (weakly): per map (:class:`~cattraj.scene.MapLayers`, so that
-    scenes sharing one map, e.g. the replay's growing scene, share it) the prepared map images, two
-    bytes per map pixel (about 27 MB for a synthetic scene's 370 x 360 m region), ``cache_size`` of
+    scenes sharing one map, e.g. the replay's growing scene, share it) the prepared map images, 1.25
+    to 2 bytes per map pixel (25 MB at 240 px, 41 MB at 500 px for a synthetic scene's 450 x 450 m
+    grid crop), ``cache_size`` of
     them; per scene the annotation headings and each sample's boxes. An instance keeps scratch
     canvases: use one per thread (DataLoader workers, being processes, each get their own).
     """
