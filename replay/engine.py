@@ -34,7 +34,7 @@ from cattraj.scene import Scene
 from replay.batching import (InputAssembler, ModelResult, check_compatible, predictor_sample_config,
                              predictor_uses_future, run_model)
 from replay.clock import ReplayClock
-from replay.frames import LogSoFar, agents_frame, check_prefix
+from replay.frames import LogSoFar, agents_frame, check_prefix, input_window_s
 from replay.pipeline import Prefetcher
 from replay.scoring import Scorer, concat_metrics
 from replay.sinks.base import RunInfo, Sink
@@ -90,10 +90,17 @@ class ReplayOptions:
 
 @dataclass
 class _Prepared:
-    """One sample decoded and assembled, ready for the model (``batch`` None without targets)."""
+    """One sample decoded and assembled, ready for the model (``batch`` None without targets).
+
+    ``past`` is the window of the log so far (:class:`replay.frames.LogSoFar`): its sample ``i`` is
+    the log's ``i + sample_offset``, its annotation ``j`` the full log's ``j + ann_offset``; ``anns``
+    are indices into ``past``.
+    """
 
     rec: Any
     past: Scene
+    ann_offset: int
+    sample_offset: int
     anns: list[int]
     agents: Any
     samples: list
@@ -208,30 +215,35 @@ class ReplayEngine:
     def _frames(self, header: LogHeader, full: Scene, plan: TargetPlan, first: int, last: int,
                 stream: Iterator, rec: object | None, fetch_ms: float) -> Iterator[_Prepared]:
         """Decode each sample up to ``last`` and, from ``first`` on, assemble its inputs (log so far only)."""
-        assembler = InputAssembler(predictor_sample_config(self.predictor),
-                                   raster_device=self.device if self.options.device_raster else None)
+        config = predictor_sample_config(self.predictor)
+        assembler = InputAssembler(config, raster_device=self.device if self.options.device_raster else None)
         uses_future = predictor_uses_future(self.predictor)
-        so_far = LogSoFar(header)
+        # A bounded window of the log so far: every input looks back a bounded time, so a long log
+        # replays in constant memory and constant time per sample (tests/test_replay.py checks
+        # that the predictions equal those of the unbounded log so far and of cattraj eval).
+        so_far = LogSoFar(header, window_s=input_window_s(config))
         while rec is not None and rec.index <= last:
             t_dec = time.perf_counter()
             so_far.append(rec)
             past = so_far.scene()
-            check_prefix(past, full)
+            offsets = so_far.ann_offset, so_far.sample_offset
+            check_prefix(past, full, *offsets)
             dec_ms = fetch_ms + (time.perf_counter() - t_dec) * 1e3
             if rec.index >= first:
-                yield self._prepare(rec, past, full, plan, assembler, uses_future, dec_ms)
+                yield self._prepare(rec, past, offsets, full, plan, assembler, uses_future, dec_ms)
             t_fetch = time.perf_counter()
             rec = next(stream, None)
             fetch_ms = (time.perf_counter() - t_fetch) * 1e3
 
-    def _prepare(self, rec: object, past: Scene, full: Scene, plan: TargetPlan, assembler: InputAssembler,
-                 uses_future: bool, dec_ms: float) -> _Prepared:
+    def _prepare(self, rec: object, past: Scene, offsets: tuple[int, int], full: Scene, plan: TargetPlan,
+                 assembler: InputAssembler, uses_future: bool, dec_ms: float) -> _Prepared:
         """Stages decode (already timed), assemble and raster of one sample, timed apart."""
         timer = StageTimer()
         timer.add("decode", dec_ms)
-        s = int(rec.index)  # type: ignore[attr-defined]
+        ann_offset, sample_offset = offsets
+        s = int(rec.index) - sample_offset  # type: ignore[attr-defined]  # in ``past``
         with timer.stage("assemble"):
-            anns = plan.targets(past, s)
+            anns = plan.targets(past, s, ann_offset=ann_offset, sample_offset=sample_offset)
             agents = agents_frame(past, s)
         with timer.stage("raster"):
             rasters = assembler.rasters(past, s, anns)
@@ -241,11 +253,12 @@ class ReplayEngine:
                 samples = assembler.samples(past, anns, rasters)
                 batch = SampleBuilder.collate(samples)
                 if uses_future:
-                    batch.future, batch.future_mask = assembler.true_future(full, anns)
+                    batch.future, batch.future_mask = assembler.true_future(full, [a + ann_offset for a in anns])
             if assembler.renders_on_device:
                 with timer.stage("raster"):
                     batch.raster = assembler.device_rasters(past, s, anns)
-        return _Prepared(rec=rec, past=past, anns=anns, agents=agents, samples=samples, batch=batch,
+        return _Prepared(rec=rec, past=past, ann_offset=ann_offset, sample_offset=sample_offset, anns=anns,
+                         agents=agents, samples=samples, batch=batch,
                          stage_ms=dict(timer.current))
 
     def _loop(self, header: LogHeader, full: Scene, plan: TargetPlan, first: int, last: int) -> ReplayResult:
@@ -316,24 +329,27 @@ class ReplayEngine:
     def _sample(self, item: _Prepared, full: Scene, plan: TargetPlan, scorer: Scorer,
                 timer: StageTimer) -> tuple[SampleFrame, SampleMetrics | None]:
         """Stages model and score of one assembled sample, and its frame."""
-        past, s, anns = item.past, int(item.rec.index), item.anns
+        past, anns = item.past, item.anns
+        s = int(item.rec.index) - item.sample_offset  # in ``past``
         targets: list[TargetFrame] = []
         records = None
         if anns:
             with timer.stage("model"):
                 result = run_model(self.predictor, item.batch, self.device, self.options.max_batch)
             with timer.stage("score"):
-                targets, records = self._score(past, full, plan, scorer, anns, item.samples, result)
+                targets, records = self._score(past, item.ann_offset, full, plan, scorer, anns, item.samples,
+                                               result)
         frame = SampleFrame(
-            sample_index=s, sample_token=past.sample_tokens[s], timestamp_us=int(past.timestamps_us[s]),
+            sample_index=int(item.rec.index), sample_token=past.sample_tokens[s],
+            timestamp_us=int(past.timestamps_us[s]),
             ego_translation=np.asarray(past.ego_translation[s], np.float64), ego_yaw=float(past.ego_yaw[s]),
             agents=item.agents, targets=targets, running=scorer.running())
         return frame, records
 
-    def _score(self, past: Scene, full: Scene, plan: TargetPlan, scorer: Scorer, anns: list[int],
-               samples: list, result: ModelResult) -> tuple[list[TargetFrame], SampleMetrics | None]:
-        gts = [scorer.ground_truth(a) for a in anns]
-        scored = [i for i, a in enumerate(anns) if a in plan.scored and gts[i][1].all()
+    def _score(self, past: Scene, ann_offset: int, full: Scene, plan: TargetPlan, scorer: Scorer,
+               anns: list[int], samples: list, result: ModelResult) -> tuple[list[TargetFrame], SampleMetrics | None]:
+        gts = [scorer.ground_truth(a + ann_offset) for a in anns]
+        scored = [i for i, a in enumerate(anns) if a + ann_offset in plan.scored and gts[i][1].all()
                   and result.trajectories.shape[2] == gts[i][0].shape[0]]
         records, scores = None, {}
         if scored:

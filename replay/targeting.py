@@ -59,10 +59,15 @@ class TargetPlan:
             self._scored_by_sample.setdefault(int(full.ann_sample[a]), []).append(a)
         self._in_split = self.split is None or self.split in full.splits
 
-    def targets(self, past: Scene, sample_index: int) -> list[int]:
-        """Annotation indices (ascending) of the targets at ``sample_index``, given the log so far."""
+    def targets(self, past: Scene, sample_index: int, ann_offset: int = 0, sample_offset: int = 0) -> list[int]:
+        """Annotation indices (ascending, into ``past``) of the targets at ``past``'s sample ``sample_index``.
+
+        ``past`` is the log so far, or a window of it whose sample ``i`` is the log's
+        ``i + sample_offset`` and whose annotation ``j`` is the full log's ``j + ann_offset``.
+        """
         causal = self._causal(past, sample_index) if self._in_split else []
-        return sorted(set(causal) | set(self._scored_by_sample.get(sample_index, [])))
+        scored = [a - ann_offset for a in self._scored_by_sample.get(sample_index + sample_offset, [])]
+        return sorted(set(causal) | set(scored))
 
     def _causal(self, past: Scene, s: int) -> list[int]:
         anns = past.annotations_of_sample(s)

@@ -480,9 +480,6 @@ def test_long_log_replay_counts_every_sample(long_replay):
 FLAT_MIB_PER_1000_SAMPLES = 10.0
 
 
-@pytest.mark.xfail(strict=True, reason="known (docs/reliability.md): replay keeps every decoded sample (the log "
-                   "so far is rebuilt whole each sample) and every scored target's record, so memory and the "
-                   "time per sample grow with the log; replay/frames.py and replay/scoring.py, not a sink")
 def test_long_log_replay_memory_stays_flat(long_replay):
     """RSS grows by less than :data:`FLAT_MIB_PER_1000_SAMPLES` per 1000 samples between 10 % and
     100 % of the long replay."""
