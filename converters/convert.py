@@ -26,6 +26,7 @@ from pathlib import Path
 
 import cattraj
 from cattraj.errors import CattrajError
+from cattraj.processes import pid_alive
 from cattraj.scene import Scene
 from converters.map_expansion import load_map, map_layers_for_region
 from converters.nuscenes_reader import (PREDICTION_SCENES, ScenePayload, list_scene_names,
@@ -133,16 +134,6 @@ def select_scenes(dataroot: Path, version: str, split: str | None, scenes: list[
     return names
 
 
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
 def _sweep_stale(out: Path) -> None:
     """Remove the private folders of earlier runs that were killed before cleaning up."""
     for d in out.glob(_TMP_PREFIX + "*"):
@@ -150,7 +141,7 @@ def _sweep_stale(out: Path) -> None:
             pid = int(d.name[len(_TMP_PREFIX):].split("-")[0])
         except ValueError:
             continue
-        if d.is_dir() and not _pid_alive(pid):
+        if d.is_dir() and not pid_alive(pid):
             shutil.rmtree(d, ignore_errors=True)
 
 

@@ -3,25 +3,12 @@
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 
 import pytest
 
 from cattraj.evaluation_submission import score_submission
-
-
-def _cli(monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture, *args: object) -> tuple[int, str, str]:
-    from cattraj.cli import main
-
-    monkeypatch.setattr(sys, "argv", ["cattraj", *map(str, args)])
-    code = 0
-    try:
-        main()
-    except SystemExit as ex:
-        code = int(ex.code or 0)
-    out, err = capsys.readouterr()
-    return code, out, err
+from tests.test_evaluation import _cli
 
 
 @pytest.fixture(scope="module")

@@ -23,6 +23,7 @@ import yaml
 
 from cattraj.config import ExperimentConfig, to_dict
 from cattraj.errors import CattrajError
+from cattraj.processes import pid_alive
 
 METRICS_CSV = "metrics.csv"
 CONFIG_FILE = "config.yaml"
@@ -44,16 +45,6 @@ def write_text_atomic(path: Path, text: str) -> None:
 _TMP_NAME = re.compile(r"^\..+\.(\d+)\.[0-9a-f]{32}\.tmp$")
 
 
-def _pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
 def sweep_dead_temporaries(folder: Path) -> int:
     """Remove the temporary files (``.<name>.<pid>.<hex>.tmp``, from :func:`write_text_atomic` and
     ``save_checkpoint``) that a process of this host killed mid-write left in ``folder``; a live
@@ -63,7 +54,7 @@ def sweep_dead_temporaries(folder: Path) -> int:
         return 0
     for path in folder.iterdir():
         m = _TMP_NAME.match(path.name)
-        if m and path.is_file() and not _pid_alive(int(m.group(1))):
+        if m and path.is_file() and not pid_alive(int(m.group(1))):
             path.unlink(missing_ok=True)
             removed += 1
     return removed
