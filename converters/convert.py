@@ -205,9 +205,12 @@ def run_convert(dataroot: Path, version: str, out: Path, split: str | None, scen
     payloads = read_scenes(dataroot, version, todo) if todo else []
 
     samples = annotations = nbytes = 0
+    if out.is_dir():
+        # also when nothing is left to convert: a run killed after its last log was renamed
+        # into place, but before it removed its private folder, leaves only that folder behind
+        _sweep_stale(out)
     if payloads:
         out.mkdir(parents=True, exist_ok=True)
-        _sweep_stale(out)
         tmp_dir = out / f"{_TMP_PREFIX}{os.getpid()}-{uuid.uuid4().hex[:8]}"
         tmp_dir.mkdir()
         try:

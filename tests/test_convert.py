@@ -183,6 +183,25 @@ def test_killed_run_leaves_only_complete_logs_and_jobs_2_gives_jobs_1_bytes(synt
         assert (out / f"{n}.mcap").read_bytes() == (synth_logs / f"{n}.mcap").read_bytes(), n
 
 
+def test_a_dead_runs_private_folder_is_swept_even_with_nothing_left_to_convert(synth_root, synth_logs, tmp_path):
+    """A run killed after renaming its last log but before removing its private folder: the next
+    run has nothing to convert and must still remove the folder (a live run's folder is kept)."""
+    import shutil
+
+    out = tmp_path / "out"
+    shutil.copytree(synth_logs, out)
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    stale = out / f".cattraj-convert-{int(dead.stdout)}-0badf00d"
+    live = out / f".cattraj-convert-{os.getpid()}-0000cafe"
+    for d in (stale, live):
+        d.mkdir()
+        (d / "scene-0061.mcap.partial").write_bytes(b"half a log")
+    summary = run_convert(dataroot=synth_root, version=SYNTH_VERSION, out=out, split=None, scenes=[], jobs=1,
+                          overwrite=False, progress=False)
+    assert summary.scenes == 0 and summary.skipped == len(list(synth_logs.glob("*.mcap")))
+    assert not stale.exists() and live.exists()
+
+
 def test_info_json_counts_equal_the_tables(synth_logs, nusc, synth_root):
     from cattraj.loginfo import log_info
 
