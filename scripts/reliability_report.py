@@ -154,7 +154,7 @@ def _group_key(group: str) -> tuple[int, str]:
 
 
 def render(records: list[dict], pytest_summary: str, pytest_code: int, command: str, started: str,
-           seconds: float) -> str:
+           seconds: float, earlier: list[dict] | None = None) -> str:
     groups: dict[str, list[dict]] = {}
     for r in records:
         groups.setdefault(r["group"], []).append(r)
@@ -173,9 +173,11 @@ def render(records: list[dict], pytest_summary: str, pytest_code: int, command: 
         f"* machine: {machine()}",
         f"* command: `{command}`",
         f"* pytest: {pytest_summary} (exit code {pytest_code})",
-        f"* totals: {len(records)} cases, {tried} tried, {ok} ok",
-        "",
     ]
+    for m in earlier or ():
+        lines += [f"* merged from an earlier step ({m['started']} UTC, {m['seconds'] / 60:.1f} min, commit "
+                  f"{m['commit']}): `{m['command']}`; pytest: {m['pytest']} (exit code {m['code']})"]
+    lines += [f"* totals: {len(records)} cases, {tried} tried, {ok} ok", ""]
     for group in sorted(groups, key=_group_key):
         lines += [f"## {group[0].upper() + group[1:]}", "", "| case | tried | ok | outcome | figures |",
                   "|---|---:|---:|---|---|"]
@@ -207,9 +209,9 @@ def render(records: list[dict], pytest_summary: str, pytest_code: int, command: 
         "(`--convert-scenes N`) runs only here, never in CI; below 850 scenes its 850-scene times are a",
         "linear extrapolation, labelled as such.",
         "",
-        "The long replay's figures come from the sample count named in its rows. The replay's time per",
-        "sample grows with the length of the log (see the memory row), so the one-hour log (7200",
-        "samples) takes hours on a 2-core machine; `--full` runs it regardless.",
+        "The long replay's figures come from the sample count named in its rows (`--long-samples 7200`",
+        "is the one-hour log). Heavy steps can run apart and be merged: `--no-pytest --convert-scenes 850",
+        "--keep-records A` converts only, and `--merge A` adds A's records (and names its step) to a run.",
         "",
     ]
     return "\n".join(lines)
@@ -223,6 +225,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--convert-scenes", type=int, default=0, help="also convert a synthetic dataset of N scenes")
     ap.add_argument("--pytest-args", default="", help="extra pytest arguments (e.g. a -k filter)")
     ap.add_argument("--keep-records", type=Path, default=None, help="also copy the raw JSON lines here")
+    ap.add_argument("--no-pytest", action="store_true", help="skip the tests (e.g. a conversion-only step)")
+    ap.add_argument("--merge", type=Path, action="append", default=[],
+                    help="add the records of an earlier step's --keep-records file (repeatable)")
     args = ap.parse_args(argv)
 
     started = dt.datetime.now(dt.timezone.utc).strftime("%Y-%m-%d %H:%M")
@@ -236,25 +241,36 @@ def main(argv: list[str] | None = None) -> int:
             env["CATTRAJ_RELIABILITY_LONG_SAMPLES"] = str(args.long_samples)
         pytest_cmd = [sys.executable, "-m", "pytest", "-m", "reliability", "-q", "-p", "no:cacheprovider",
                       *args.pytest_args.split()]
-        print("running:", " ".join(pytest_cmd), flush=True)
-        proc = subprocess.run(pytest_cmd, cwd=ROOT, env=env, capture_output=True, text=True)
-        sys.stdout.write(proc.stdout[-4000:])
-        summary = next((ln.strip("= ").strip() for ln in reversed(proc.stdout.splitlines())
-                        if re.search(r"\b(passed|failed|error|no tests ran)\b", ln)), "no summary line")
+        if args.no_pytest:
+            proc = subprocess.CompletedProcess(pytest_cmd, 0, "", "")
+            summary = "not run in this step (--no-pytest)"
+        else:
+            print("running:", " ".join(pytest_cmd), flush=True)
+            proc = subprocess.run(pytest_cmd, cwd=ROOT, env=env, capture_output=True, text=True)
+            sys.stdout.write(proc.stdout[-4000:])
+            summary = next((ln.strip("= ").strip() for ln in reversed(proc.stdout.splitlines())
+                            if re.search(r"\b(passed|failed|error|no tests ran)\b", ln)), "no summary line")
         if args.convert_scenes:
             os.environ["CATTRAJ_RELIABILITY_OUT"] = str(rec_file)
             convert_case(args.convert_scenes, Path(tmp))
         records = [json.loads(ln) for ln in rec_file.read_text().splitlines()] if rec_file.exists() else []
-        if args.keep_records is not None and rec_file.exists():
-            args.keep_records.write_text(rec_file.read_text())
     shown = ["scripts/reliability_report.py"] + (argv if argv is not None else sys.argv[1:])
-    text = render(records, summary, proc.returncode, " ".join(shown), started, time.perf_counter() - t0)
+    meta = {"meta": {"started": started, "seconds": time.perf_counter() - t0, "commit": git_commit(),
+                     "command": " ".join(shown), "pytest": summary, "code": proc.returncode}}
+    if args.keep_records is not None:
+        args.keep_records.write_text("".join(json.dumps(r) + "\n" for r in [*records, meta]))
+    earlier = []
+    for path in args.merge:
+        rows = [json.loads(ln) for ln in path.read_text().splitlines() if ln.strip()]
+        earlier += [r["meta"] for r in rows if "meta" in r]
+        records += [r for r in rows if "meta" not in r]
+    text = render(records, summary, proc.returncode, " ".join(shown), started, time.perf_counter() - t0, earlier)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     tmp_out = args.out.with_name(f".{args.out.name}.tmp")
     tmp_out.write_text(text)
     os.replace(tmp_out, args.out)
     print(f"wrote {args.out} ({len(records)} cases; pytest: {summary})")
-    return 0 if proc.returncode == 0 else 1
+    return 0 if proc.returncode == 0 and all(m["code"] == 0 for m in earlier) else 1
 
 
 if __name__ == "__main__":
