@@ -430,7 +430,7 @@ def long_replay(tmp_path_factory) -> dict:
     progress (``--jsonl`` lines written) are sampled every 0.2 s."""
     from tests.long_log import write_long_log
 
-    samples = int(os.environ.get("CATTRAJ_RELIABILITY_LONG_SAMPLES", "7200" if FULL else "80"))
+    samples = int(os.environ.get("CATTRAJ_RELIABILITY_LONG_SAMPLES", "7200" if FULL else "240"))
     tmp = tmp_path_factory.mktemp("long")
     t0 = time.perf_counter()
     log = write_long_log(tmp / "scene-0061.mcap", samples, agents=100)
@@ -439,22 +439,29 @@ def long_replay(tmp_path_factory) -> dict:
     res, series = run_sampled(_cli_cmd() + ["replay", str(log), "--model", "cv", "--rate", "0", "--device",
                                             "cpu", "--jsonl", str(jsonl)], _LineCounter(jsonl), cwd=ROOT, env=_env())
     assert res.returncode == 0, res.stderr[-2000:]
-    # From the moment 10 % of the samples were written (start-up, imports and the up-front read of
-    # the log behind) to the end of the run.
-    i10 = next(i for i, (_, _, done) in enumerate(series) if done >= 0.1 * samples)
+    # From the baseline (WARMUP_SAMPLES or 10 % of the samples written, whichever is later: start-up,
+    # imports, the up-front read of the log, the first forward passes and the log-so-far window
+    # filling up behind) to the end of the run.
+    base = max(0.1 * samples, min(WARMUP_SAMPLES, 0.5 * samples))
+    i10 = next(i for i, (_, _, done) in enumerate(series) if done >= base)
     t10, at10, _ = series[i10]
-    peak = max(b for _, b, _ in series[i10:])
-    tail = [x for x in series if x[2] >= 0.9 * samples]
+    # ... up to the last sample written: after it the process only prints its summary and exits
+    # (the interpreter's teardown, measured apart as exit_peak_rss_mib).
+    i_end = next((i for i, (_, _, done) in enumerate(series) if done >= samples), len(series) - 1)
+    peak = max(b for _, b, _ in series[i10:i_end + 1])
+    tail = [x for x in series[:i_end + 1] if x[2] >= 0.9 * samples]
     early = (_time_at(series, 0.2 * samples) - t10) / (0.1 * samples) if samples >= 20 else float("nan")
     late = ((tail[-1][0] - tail[0][0]) / max(tail[-1][2] - tail[0][2], 1)) if len(tail) > 1 else float("nan")
     return {
         "samples": samples, "stderr": res.stderr, "jsonl": jsonl,
         "figures": {
             "log_mib": round(log.stat().st_size / 2**20, 1), "log_write_s": round(write_s, 1),
-            "rss_at_10pct_mib": round(at10 / 2**20, 1), "peak_rss_mib": round(max(b for _, b, _ in series) / 2**20, 1),
-            "rss_growth_10_to_100pct_mib": round((peak - at10) / 2**20, 1),
-            "rss_growth_mib_per_1000_samples": round((peak - at10) / 2**20 / (0.9 * samples) * 1000, 1),
-            "wall_s_10_to_100pct": round(series[-1][0] - t10, 1),
+            "baseline_sample": int(base),
+            "exit_peak_rss_mib": round(max([b for _, b, _ in series[i_end:]] or [0]) / 2**20, 1),
+            "rss_at_baseline_mib": round(at10 / 2**20, 1), "peak_rss_mib": round(max(b for _, b, _ in series) / 2**20, 1),
+            "rss_growth_baseline_to_end_mib": round((peak - at10) / 2**20, 1),
+            "rss_growth_mib_per_1000_samples": round((peak - at10) / 2**20 / (samples - base) * 1000, 1),
+            "wall_s_baseline_to_end": round(series[-1][0] - t10, 1),
             "ms_per_sample_10_to_20pct": round(1e3 * early, 1), "ms_per_sample_last_10pct": round(1e3 * late, 1),
         },
     }
@@ -478,17 +485,24 @@ def test_long_log_replay_counts_every_sample(long_replay):
 
 #: "Flat": what the allocator's noise allows, per 1000 samples replayed (100 agents each).
 FLAT_MIB_PER_1000_SAMPLES = 10.0
+#: ... with at least this much allowed in all (a short CI log: allocator noise, not growth). The
+#: whole log so far rebuilt each sample (the bug this guards) grew ~70 MiB over a 240-sample log.
+FLAT_FLOOR_MIB = 16.0
+#: Samples replayed before the memory baseline is taken (see ``long_replay``).
+WARMUP_SAMPLES = 40
 
 
 def test_long_log_replay_memory_stays_flat(long_replay):
-    """RSS grows by less than :data:`FLAT_MIB_PER_1000_SAMPLES` per 1000 samples between 10 % and
-    100 % of the long replay."""
+    """RSS grows by less than :data:`FLAT_MIB_PER_1000_SAMPLES` per 1000 samples (and
+    :data:`FLAT_FLOOR_MIB` at least) from the baseline to the end of the long replay."""
     f = long_replay["figures"]
     per_1000 = f["rss_growth_mib_per_1000_samples"]
-    flat = per_1000 < FLAT_MIB_PER_1000_SAMPLES
+    growth = f["rss_growth_baseline_to_end_mib"]
+    allowed = max(FLAT_FLOOR_MIB, FLAT_MIB_PER_1000_SAMPLES * (long_replay["samples"] - f["baseline_sample"]) / 1000)
+    flat = growth < allowed
     record(LOAD, f"replay of a {long_replay['samples']}-sample log, --model cv --rate 0: memory", tried=1,
-           ok=int(flat), outcome=(f"RSS grew {f['rss_growth_10_to_100pct_mib']:g} MiB from 10 % to 100 % "
-                                  f"({per_1000:g} MiB per 1000 samples; flat means < {FLAT_MIB_PER_1000_SAMPLES:g}): "
+           ok=int(flat), outcome=(f"RSS grew {growth:g} MiB from sample {f['baseline_sample']} to the end "
+                                  f"({per_1000:g} MiB per 1000 samples; flat means < {allowed:g} MiB here): "
                                   + ("flat" if flat else "NOT flat, grows with the log")),
-           **{k: v for k, v in f.items() if k.startswith(("rss", "peak"))})
-    assert flat, f"RSS grew {per_1000:g} MiB per 1000 samples"
+           **{k: v for k, v in f.items() if k.startswith(("rss", "peak", "exit", "baseline"))})
+    assert flat, f"RSS grew {growth:g} MiB ({per_1000:g} MiB per 1000 samples), more than {allowed:g} MiB"
