@@ -69,20 +69,30 @@ class TargetPlan:
         scored = [a - ann_offset for a in self._scored_by_sample.get(sample_index + sample_offset, [])]
         return sorted(set(causal) | set(scored))
 
-    def _causal(self, past: Scene, s: int) -> list[int]:
+    def _causal(self, past: Scene, s: int, cache: dict | None = None) -> list[int]:
+        """The causal targets of ``past``'s sample ``s``. ``cache`` (a dict kept by the caller for one
+        scene) holds what is computed over the whole scene (speeds, the split's targets), so a caller
+        going through every sample of one scene computes it once, not once per sample."""
+        cache = {} if cache is None else cache
         anns = past.annotations_of_sample(s)
         if anns.size == 0:
             return []
         if self.mode == "split":
-            own = [a for a in split_targets(past) if int(past.ann_sample[a]) == s]
-            return own
+            if "split" not in cache:
+                by_sample: dict[int, list[int]] = {}
+                for a in split_targets(past):
+                    by_sample.setdefault(int(past.ann_sample[a]), []).append(a)
+                cache["split"] = by_sample
+            return list(cache["split"].get(s, []))
         cls = np.array([class_id_of_category(past.instance_categories[i])
                         for i in np.asarray(past.ann_instance)[anns].tolist()], np.int64)
         if self.mode == "all":
             wanted = [CLASS_INDEX[c] for c in MOVING_CLASSES]
             return anns[np.isin(cls, wanted)].tolist()
         wanted = [CLASS_INDEX[c] for c in VEHICLE_CLASSES]
-        speed = np.nan_to_num(track_kinematics(past).speed[anns], nan=0.0)
+        if "speed" not in cache:
+            cache["speed"] = track_kinematics(past).speed
+        speed = np.nan_to_num(cache["speed"][anns], nan=0.0)
         return anns[np.isin(cls, wanted) & (speed > MOVING_SPEED)].tolist()
 
     def all_instances(self, full: Scene) -> list[str]:
@@ -92,8 +102,10 @@ class TargetPlan:
         whether computed on the whole log or on the log so far.
         """
         counts: dict[str, int] = {}
+        cache: dict = {}  # the whole log's kinematics once, not once per sample (O(samples^2) before)
         for s in range(full.num_samples):
-            for a in self.targets(full, s):
+            causal = self._causal(full, s, cache) if self._in_split else []
+            for a in sorted(set(causal) | set(self._scored_by_sample.get(s, []))):
                 tok = full.instance_tokens[int(full.ann_instance[a])]
                 counts[tok] = counts.get(tok, 0) + 1
         return sorted(counts, key=lambda t: (-counts[t], t))
