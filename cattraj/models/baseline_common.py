@@ -36,3 +36,16 @@ class RasterAndStateFeatures(nn.Module):
             raise CattrajError(f"batch.raster: this baseline needs a raster, got shape {tuple(batch.raster.shape)}")
         feats = self.backbone(self.normalise(batch.raster))
         return torch.cat([feats, batch.target_hist[:, -1, 2:5]], dim=-1)
+
+
+def relu_head(in_dim: int, hidden: tuple[int, ...] | list[int], out_dim: int) -> nn.Sequential:
+    """The devkit baselines' head: ``Linear -> ReLU`` per width of ``hidden``, then ``Linear out_dim``
+    (no activation after the last). Shared by MTP and Multipath (same layer order, so the same
+    ``state_dict`` keys as building the list by hand)."""
+    layers: list[nn.Module] = []
+    prev = in_dim
+    for width in hidden:
+        layers += [nn.Linear(prev, width), nn.ReLU()]
+        prev = width
+    layers.append(nn.Linear(prev, out_dim))
+    return nn.Sequential(*layers)

@@ -13,7 +13,7 @@ from torch import nn
 
 from cattraj.batch import FUT_STEPS, Batch, PredictionOutput
 from cattraj.config import ModelConfig
-from cattraj.models.baseline_common import RasterAndStateFeatures
+from cattraj.models.baseline_common import RasterAndStateFeatures, relu_head
 from cattraj.models.cat import check_num_modes
 from cattraj.models.registry import register_model
 
@@ -26,13 +26,8 @@ class MTPBaseline(nn.Module):
         check_num_modes(cfg.num_modes)
         self.num_modes, self.horizon = cfg.num_modes, horizon
         self.features = RasterAndStateFeatures(cfg.map)
-        layers: list[nn.Module] = []
-        prev = self.features.out_dim
-        for width in cfg.baseline.hidden:
-            layers += [nn.Linear(prev, width), nn.ReLU()]
-            prev = width
-        layers.append(nn.Linear(prev, cfg.num_modes * horizon * 2 + cfg.num_modes))
-        self.head = nn.Sequential(*layers)
+        self.head = relu_head(self.features.out_dim, cfg.baseline.hidden,
+                              cfg.num_modes * horizon * 2 + cfg.num_modes)
 
     def forward(self, batch: Batch) -> PredictionOutput:
         out = self.head(self.features(batch))

@@ -28,7 +28,7 @@ from cattraj.batch import FUT_STEPS, Batch, PredictionOutput
 from cattraj.config import ModelConfig
 from cattraj.errors import CattrajError
 from cattraj.models.anchors import kmeans_anchors, load_anchors
-from cattraj.models.baseline_common import RasterAndStateFeatures
+from cattraj.models.baseline_common import RasterAndStateFeatures, relu_head
 from cattraj.models.cat import check_num_modes
 from cattraj.models.registry import register_model
 from cattraj.models.trajectory_set import kinematic_candidates
@@ -63,14 +63,8 @@ class MultipathBaseline(nn.Module):
         self.register_buffer("anchors", anchors.float().clone())
         self.num_modes, self.min_sigma = cfg.num_modes, cfg.multipath.min_sigma
         self.features = RasterAndStateFeatures(cfg.map)
-        layers: list[nn.Module] = []
-        prev = self.features.out_dim
-        for width in cfg.baseline.hidden:
-            layers += [nn.Linear(prev, width), nn.ReLU()]
-            prev = width
         self.per_mode = 1 + FUT_STEPS * 5  # logit, (mu_x, mu_y, log s_x, log s_y, rho) per step
-        layers.append(nn.Linear(prev, cfg.num_modes * self.per_mode))
-        self.head = nn.Sequential(*layers)
+        self.head = relu_head(self.features.out_dim, cfg.baseline.hidden, cfg.num_modes * self.per_mode)
 
     def forward(self, batch: Batch) -> GaussianModesOutput:
         B, K, T = batch.target_hist.shape[0], self.num_modes, FUT_STEPS
