@@ -225,11 +225,11 @@ class ReplayEngine:
         while rec is not None and rec.index <= last:
             t_dec = time.perf_counter()
             so_far.append(rec)
-            past = so_far.scene()
-            offsets = so_far.ann_offset, so_far.sample_offset
-            check_prefix(past, full, *offsets)
-            dec_ms = fetch_ms + (time.perf_counter() - t_dec) * 1e3
-            if rec.index >= first:
+            if rec.index >= first:  # before --start a sample is only history: no Scene is built for it
+                past = so_far.scene()
+                offsets = so_far.ann_offset, so_far.sample_offset
+                check_prefix(past, full, *offsets)
+                dec_ms = fetch_ms + (time.perf_counter() - t_dec) * 1e3
                 yield self._prepare(rec, past, offsets, full, plan, assembler, uses_future, dec_ms)
             t_fetch = time.perf_counter()
             rec = next(stream, None)
