@@ -135,16 +135,10 @@ def synthetic_logs(out: Path, scenes: int = 1) -> Path:
 def random_checkpoint(config: Path, out: Path) -> Path:
     """A ``cattraj train``-format checkpoint of ``config``'s model with random (seeded) weights."""
     from cattraj.config import load_config
-    from cattraj.models.registry import build_model
-    from cattraj.training.checkpoint import make_checkpoint, save_checkpoint
-    from cattraj.training.data import raster_spec_for, sample_config_for
+    from cattraj.training.checkpoint import untrained_checkpoint
 
     cfg = load_config(config)
-    torch.manual_seed(0)
-    model = build_model(cfg)
-    ckpt = make_checkpoint(cfg, model.state_dict(), raster_spec_for(cfg), sample_config_for(cfg),
-                           {"epoch": 0, "step": 0}, {})
-    return save_checkpoint(ckpt, out / f"{cfg.name}.pt")
+    return untrained_checkpoint(cfg, out / f"{cfg.name}.pt")
 
 
 # -- end-to-end replay ------------------------------------------------------------------------------

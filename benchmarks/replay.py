@@ -48,16 +48,10 @@ def checkpoint_of(config_path: Path, out: Path) -> Path:
     """A ``cattraj train``-format checkpoint of a config's model with random (seeded) weights, so
     the model loads through the same path as a trained one (``load_predictor(PATH.pt)``)."""
     from cattraj.config import load_config
-    from cattraj.models.registry import build_model
-    from cattraj.training.checkpoint import make_checkpoint, save_checkpoint
-    from cattraj.training.data import raster_spec_for, sample_config_for
+    from cattraj.training.checkpoint import untrained_checkpoint
 
     cfg = load_config(config_path)
-    torch.manual_seed(0)
-    model = build_model(cfg)
-    ckpt = make_checkpoint(cfg, model.state_dict(), raster_spec_for(cfg), sample_config_for(cfg),
-                           {"epoch": 0, "step": 0}, {})
-    return save_checkpoint(ckpt, out / f"{cfg.name}.pt")
+    return untrained_checkpoint(cfg, out / f"{cfg.name}.pt")
 
 
 @dataclass

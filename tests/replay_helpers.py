@@ -193,14 +193,6 @@ def column_values_static(path: Path, entity: str, column: str) -> object:
 
 def random_checkpoint(config: Path, out: Path, seed: int = 0) -> Path:
     """A ``cattraj train``-format checkpoint of ``config``'s model with random weights (seeded)."""
-    from cattraj.config import load_config
-    from cattraj.models.registry import build_model
-    from cattraj.training.checkpoint import make_checkpoint, save_checkpoint
-    from cattraj.training.data import raster_spec_for, sample_config_for
+    from cattraj.training.checkpoint import untrained_checkpoint
 
-    cfg = load_config(config)
-    torch.manual_seed(seed)
-    model = build_model(cfg)
-    ckpt = make_checkpoint(cfg, model.state_dict(), raster_spec_for(cfg), sample_config_for(cfg),
-                           {"epoch": 0, "step": 0}, {})
-    return save_checkpoint(ckpt, out)
+    return untrained_checkpoint(config, out, seed)

@@ -44,19 +44,14 @@ CKPT = "bad input: checkpoints"
 @pytest.fixture(scope="module")
 def bench(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     """A log folder (one small scene), a good random-weight checkpoint of the tiny cat config."""
-    from cattraj.models.registry import build_model
-    from cattraj.training.checkpoint import make_checkpoint, save_checkpoint
-    from cattraj.training.data import raster_spec_for, sample_config_for
+    from cattraj.training.checkpoint import untrained_checkpoint
 
     root = tmp_path_factory.mktemp("ckpt")
     logs = root / "logs"
     logs.mkdir()
     lf.write_scene(_scene(), logs / "scene-0061.mcap")
     cfg = tiny_config()
-    torch.manual_seed(0)
-    ckpt = make_checkpoint(cfg, build_model(cfg).state_dict(), raster_spec_for(cfg), sample_config_for(cfg),
-                           {"epoch": 0, "step": 0}, {})
-    good = save_checkpoint(ckpt, root / "good.pt")
+    good = untrained_checkpoint(cfg, root / "good.pt")
     return {"root": root, "logs": logs, "log": logs / "scene-0061.mcap", "good": good}
 
 

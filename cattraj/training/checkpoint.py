@@ -97,6 +97,21 @@ def save_checkpoint(ckpt: dict[str, Any], path: Path | str) -> Path:
     return path
 
 
+def untrained_checkpoint(config: ExperimentConfig | Path | str, path: Path | str, seed: int = 0) -> Path:
+    """Write a checkpoint in ``cattraj train``'s format of ``config``'s model with seeded random
+    weights (epoch 0, no metrics): a model for replay, benchmarks and tests without a training run."""
+    from cattraj.config import load_config
+    from cattraj.models.registry import build_model
+    from cattraj.training.data import raster_spec_for, sample_config_for
+
+    cfg = config if isinstance(config, ExperimentConfig) else load_config(config)
+    torch.manual_seed(seed)
+    model = build_model(cfg)
+    ckpt = make_checkpoint(cfg, model.state_dict(), raster_spec_for(cfg), sample_config_for(cfg),
+                           {"epoch": 0, "step": 0}, {})
+    return save_checkpoint(ckpt, path)
+
+
 def _check_plain(value: Any, where: str, source: str) -> None:
     """Refuse anything but tensors, str/int/float/bool/None, and lists, tuples and str-keyed dicts of them."""
     if type(value) in (dict, OrderedDict):
